@@ -78,3 +78,17 @@ train:                      # paper Table 2
   n_segments: 1000          # training segments used (Table 1 uses 50 and 1000)
   device: auto              # auto: CUDA when available, else CPU
   threads: 0                # torch threads per shard process (0 = cores / workers)
+
+baselines:                  # the networks reuse model / train / ensemble (same data, split, horizon)
+  gmr:
+    n_components: 8         # mixture components of the joint (s_t, increment) density
+    covariance_type: full   # full | diag
+    max_samples: 20000      # training pairs the EM fit sees (random subset, seeded)
+    max_iter: 300
+    reg_covar: 1.0e-6       # added to each covariance diagonal (normalised units^2)
+
+evaluate:
+  stride: 10                # one-step metrics on every 10th pair of each test/OOD segment (0.05 s)
+  rollout_segments: 0       # test/OOD segments rolled out over their whole 20 s; 0 = all
+  rollout_horizons_s: [0.1, 1.0, 5.0, 10.0, 20.0]
+  coverage_levels: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]

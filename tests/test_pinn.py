@@ -26,7 +26,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
-from uam_pinn.models import store
+from uam_pinn.models import fit, store
 from uam_pinn.models.ensemble import Activation, BatchedMLP, GaussianHead
 from uam_pinn.models.pinn import (
     DataLoss,
@@ -897,17 +897,7 @@ def test_normalisation_from_scaler_and_pairs() -> None:
 # the stage: sharding of the real entry point
 # --------------------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def train_stage():
-    path = REPO_ROOT / "stages" / "train_pinn.py"
-    spec = importlib.util.spec_from_file_location("stage_train_pinn_under_test", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_train_ensemble_sharding_does_not_change_the_ensemble(train_stage, tmp_path: Path
-                                                              ) -> None:
+def test_train_ensemble_sharding_does_not_change_the_ensemble(tmp_path: Path) -> None:
     """The stage's 1 x 4 and 2 x 2 layouts give the same ensemble files' predictions."""
     data = tmp_path / "processed"
     data.mkdir()
@@ -921,7 +911,7 @@ def test_train_ensemble_sharding_does_not_change_the_ensemble(train_stage, tmp_p
             "train": {"epochs": 2, "batch_size": 32, "stride": 2, "n_segments": 4,
                       "device": "cpu", "threads": 1}})
         out = tmp_path / f"out{shards}"
-        info = train_stage.train_ensemble(params, data, out, tmp_path / "ckpt", 1.0)
+        info = fit.train_ensemble(fit.pinn_spec(params), data, out, tmp_path / "ckpt")
         assert info["history"].shape == (3, 4, 4) and info["n_pairs"] == 4 * 10
         assert sorted(p.name for p in out.glob("shard_*")) == [
             f"shard_{k:03d}.safetensors" for k in range(shards)]
@@ -930,5 +920,5 @@ def test_train_ensemble_sharding_does_not_change_the_ensemble(train_stage, tmp_p
         with torch.no_grad():
             preds.append(predictor(torch.tensor(df[list(STATES)].to_numpy()[:20], dtype=torch.float32)))
         with pytest.raises(ValueError, match="--shard"):
-            train_stage.train_ensemble(params, data, out, tmp_path / "ckpt", 1.0, shards)
+            fit.train_ensemble(fit.pinn_spec(params), data, out, tmp_path / "ckpt", shards)
     torch.testing.assert_close(preds[0], preds[1], rtol=1e-6, atol=1e-5)

@@ -239,7 +239,7 @@ class PhysicsParams(_Section):
 
     lam: Annotated[float, Field(ge=0.0, le=1e6)] = 1.0
     derivative: Literal["jvp", "finite_difference"] = "jvp"
-    residual_scale: Literal["increment", "derivative"] = "increment"
+    residual_scale: Literal["increment", "derivative"] = "derivative"
 
 
 class EnsembleParams(_Section):
@@ -271,6 +271,37 @@ class TrainParams(_Section):
     threads: Annotated[int, Field(ge=0, le=256)] = 0
 
 
+class GmrParams(_Section):
+    """Gaussian mixture regression baseline (scikit-learn ``GaussianMixture`` fit by EM)."""
+
+    n_components: Annotated[int, Field(ge=1, le=256)] = 8
+    covariance_type: Literal["full", "diag"] = "full"
+    max_samples: Annotated[int, Field(ge=10, le=10_000_000)] = 20_000
+    max_iter: Annotated[int, Field(ge=1, le=10_000)] = 300
+    reg_covar: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-6
+
+
+class BaselinesParams(_Section):
+    """The ``train_baselines`` stage (the networks reuse ``model``, ``train``, ``ensemble``)."""
+
+    gmr: GmrParams = GmrParams()
+
+
+Level = Annotated[float, Field(gt=0.0, lt=1.0)]
+
+
+class EvaluateParams(_Section):
+    """The ``evaluate`` stage."""
+
+    stride: Annotated[int, Field(ge=1)] = 10
+    rollout_segments: Annotated[int, Field(ge=0)] = 0
+    # horizons longer than a segment are left out of the tables (and the report says so)
+    rollout_horizons_s: Annotated[list[PositiveFloat], Field(min_length=1, max_length=20)] = [
+        0.1, 1.0, 5.0, 10.0, 20.0]
+    coverage_levels: Annotated[list[Level], Field(min_length=1, max_length=50)] = [
+        0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
+
+
 class Params(_Section):
     """The whole ``params.yaml``."""
 
@@ -281,6 +312,8 @@ class Params(_Section):
     physics: PhysicsParams = PhysicsParams()
     ensemble: EnsembleParams = EnsembleParams()
     train: TrainParams = TrainParams()
+    baselines: BaselinesParams = BaselinesParams()
+    evaluate: EvaluateParams = EvaluateParams()
 
     @model_validator(mode="after")
     def _cross_section(self) -> "Params":

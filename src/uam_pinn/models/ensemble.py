@@ -127,6 +127,23 @@ def forward_with_tangent(mlp: "BatchedMLP", x: torch.Tensor, t: torch.Tensor
     return x, t
 
 
+class MeanHead(nn.Module):
+    """Mean-only output (the standard NN baseline): the variance is ``None``."""
+
+    def __init__(self, body: BatchedMLP, d_state: int) -> None:
+        super().__init__()
+        self.body = body
+        self.d_state = d_state
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return self.body(x), None
+
+    def forward_with_tangent(self, x: torch.Tensor, t: torch.Tensor
+                             ) -> tuple[torch.Tensor, None, torch.Tensor]:
+        out, tout = forward_with_tangent(self.body, x, t)
+        return out, None, tout
+
+
 class GaussianHead(nn.Module):
     """Splits the MLP output into a mean and a softplus variance (``MIN_VARIANCE`` floor)."""
 

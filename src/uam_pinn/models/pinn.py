@@ -18,7 +18,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from uam_pinn.models.ensemble import GaussianHead
+from uam_pinn.models.ensemble import GaussianHead, MeanHead
 from uam_pinn.physics.eom import RigidBody, state_derivative
 
 TRANS = slice(3, 6)  # u, v, w
@@ -78,9 +78,12 @@ class PairBatch(NamedTuple):
 
 
 class StatePredictor(nn.Module):
-    """Physical s_t -> (mean, variance) of s_{t+h}, physical units; normalisation inside."""
+    """Physical s_t -> (mean, variance) of s_{t+h}, physical units; normalisation inside.
 
-    def __init__(self, head: GaussianHead, norm: Normalisation, target: Target) -> None:
+    With a ``MeanHead`` (no variance head) the variance is ``None``.
+    """
+
+    def __init__(self, head: GaussianHead | MeanHead, norm: Normalisation, target: Target) -> None:
         super().__init__()
         self.head = head
         self.norm = norm
@@ -89,7 +92,7 @@ class StatePredictor(nn.Module):
     def output_scale(self) -> torch.Tensor:
         return self.norm.delta_std if self.target is Target.delta else self.norm.half_range
 
-    def normalised(self, s_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def normalised(self, s_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Network mean and variance in the target space (normalised units)."""
         return self.head((s_t - self.norm.centre) / self.norm.half_range)
 
@@ -103,9 +106,10 @@ class StatePredictor(nn.Module):
             return (s_next - s_t) / self.norm.delta_std
         return (s_next - self.norm.centre) / self.norm.half_range
 
-    def forward(self, s_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, s_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         mean_n, var_n = self.normalised(s_t)
-        return self.to_physical(s_t, mean_n), var_n * self.output_scale() ** 2
+        var = None if var_n is None else var_n * self.output_scale() ** 2
+        return self.to_physical(s_t, mean_n), var
 
     def mean_and_tangent(self, s_t: torch.Tensor, tangent: torch.Tensor
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -120,10 +124,13 @@ class StatePredictor(nn.Module):
         return self.to_physical(s_t, mean_n), dmean, mean_n, var_n
 
 
-def data_loss(mean_n: torch.Tensor, var_n: torch.Tensor, y_n: torch.Tensor, kind: DataLoss,
-              beta: float = 0.5) -> torch.Tensor:
+def data_loss(mean_n: torch.Tensor, var_n: torch.Tensor | None, y_n: torch.Tensor,
+              kind: DataLoss, beta: float = 0.5) -> torch.Tensor:
     """Per-member data loss (M,), averaged over batch and state components."""
     err2 = (y_n - mean_n) ** 2
+    if var_n is None and kind is not DataLoss.mse:
+        raise ValueError(f"data_loss {kind.value!r} needs a variance head; a mean-only "
+                         "network trains with 'mse'")
     if kind is DataLoss.mse:
         per = err2
     else:

@@ -19,7 +19,7 @@ import pandas as pd
 import torch
 
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
-from uam_pinn.models.ensemble import Activation, BatchedMLP, GaussianHead
+from uam_pinn.models.ensemble import Activation, BatchedMLP, GaussianHead, MeanHead
 from uam_pinn.models.pinn import (
     DataLoss,
     Normalisation,
@@ -42,6 +42,7 @@ class ModelConfig:
     activation: str = Activation.relu.value
     target: str = Target.delta.value
     horizon_steps: int = 1
+    variance_head: bool = True  # False: mean-only outputs (the standard NN baseline)
 
 
 @dataclass(frozen=True)
@@ -147,9 +148,11 @@ def normalisation_from(scaler_json: dict, pairs: PairData,
 
 def build_predictor(member_ids: list[int], model: ModelConfig, norm: Normalisation,
                     seed: int) -> StatePredictor:
-    body = BatchedMLP(member_ids, len(STATES), model.hidden, 2 * len(STATES),
+    n = len(STATES)
+    body = BatchedMLP(member_ids, n, model.hidden, 2 * n if model.variance_head else n,
                       Activation(model.activation), seed)
-    return StatePredictor(GaussianHead(body, len(STATES)), norm, Target(model.target))
+    head = GaussianHead(body, n) if model.variance_head else MeanHead(body, n)
+    return StatePredictor(head, norm, Target(model.target))
 
 
 def member_indices(pairs: PairData, member_ids: list[int], cfg: TrainConfig, epoch: int,
