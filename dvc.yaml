@@ -75,7 +75,11 @@ stages:
       - stages/_common.py
       - data/processed/train.parquet
       - data/processed/scaler.json
-      - src/uam_pinn/models
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/training.py
+      - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/fit.py
       - src/uam_pinn/physics
       - src/uam_pinn/vehicle.py
       - src/uam_pinn/data

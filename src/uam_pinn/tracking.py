@@ -438,6 +438,7 @@ def stage_run(
     *,
     tags: Mapping[str, Any] | None = None,
     hash_deps: bool = True,
+    run_name: str | None = None,
 ) -> Iterator[StageRun]:
     """Runs one MLflow run, named ``stage``, around a pipeline stage.
 
@@ -455,6 +456,8 @@ def stage_run(
             where the DVC repo is looked up. Leave None in stage scripts.
         tags: Extra tags.
         hash_deps: Set False to skip the ``dep_md5.*`` tags.
+        run_name: Run name when a stage logs several runs (e.g. one per baseline model);
+            defaults to ``stage``.
 
     Yields:
         A :class:`StageRun` for logging metrics and artifacts.
@@ -478,7 +481,8 @@ def stage_run(
             log.warning("tracking: dep_md5 tags skipped for %r: %s", dvc_stage, exc)
     all_tags.update(tags or {})
 
-    created = _retry(lambda: client.create_run(exp_id, tags=_default_tags(), run_name=stage))
+    created = _retry(lambda: client.create_run(exp_id, tags=_default_tags(),
+                                                  run_name=run_name or stage))
     run = StageRun(client, created.info.run_id, exp_id, stage, uri)
     status = "FAILED"
     try:
@@ -495,4 +499,5 @@ def stage_run(
             _retry(lambda: client.set_terminated(run.run_id, status=status))
         except Exception as exc:  # noqa: BLE001 - don't mask the stage's own outcome
             log.warning("tracking: could not end run %s as %s: %s", run.run_id, status, exc)
-        print(f"MLflow run {run.run_id} ({stage}): {run.ui_url}", file=sys.stdout, flush=True)
+        print(f"MLflow run {run.run_id} ({run_name or stage}): {run.ui_url}", file=sys.stdout,
+              flush=True)
