@@ -4,6 +4,24 @@ plots:
       y:
         reports/plots/pinn_loss.csv: [data_mean, trans_mean, rot_mean, total_mean]
       title: PINN ensemble loss terms (member mean) per epoch
+  - data_loss_pinn_vs_physics_free:
+      x: epoch
+      y:
+        reports/plots/pinn_loss.csv: data_mean
+        reports/plots/physics_free_loss.csv: data_mean
+      title: Data (NLL) loss, PINN vs physics-free ensemble (member mean)
+  - calibration:
+      template: simple
+      x: nominal
+      y:
+        reports/plots/calibration.csv: observed
+      title: Calibration of one-step predictions (test, combined variance)
+  - error_vs_horizon:
+      template: simple
+      x: horizon_s
+      y:
+        reports/plots/error_vs_horizon.csv: median_position_error_ft
+      title: Median rollout position error (ft) vs horizon (s), test split
 
 stages:
   simulate:
@@ -101,4 +119,124 @@ stages:
           cache: false
     plots:
       - reports/plots/pinn_loss.csv:
+          cache: false
+  train_baselines:
+    cmd: python stages/train_baselines.py --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
+    deps:
+      - stages/train_baselines.py
+      - stages/_common.py
+      - data/processed/train.parquet
+      - data/processed/scaler.json
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/vehicle.py
+      - src/uam_pinn/data
+      - src/uam_pinn/params.py
+      - src/uam_pinn/io.py
+    params:
+      - base
+      - model
+      - physics
+      - ensemble
+      - train
+      - baselines
+    outs:
+      - models/baselines
+    metrics:
+      - reports/metrics/train_baselines.json:
+          cache: false
+    plots:
+      - reports/plots/physics_free_loss.csv:
+          cache: false
+      - reports/plots/standard_nn_loss.csv:
+          cache: false
+  evaluate:
+    cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
+    deps:
+      - stages/evaluate.py
+      - stages/_common.py
+      - data/processed/test.parquet
+      - data/processed/ood.parquet
+      - data/processed/scaler.json
+      - models/pinn
+      - models/baselines
+      - src/uam_pinn/evaluation.py
+      - src/uam_pinn/evaluate.py
+      - src/uam_pinn/rollout.py
+      - src/uam_pinn/uncertainty.py
+      - src/uam_pinn/figures.py
+      - src/uam_pinn/report.py
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/vehicle.py
+      - src/uam_pinn/data
+      - src/uam_pinn/params.py
+      - src/uam_pinn/io.py
+      - reports/metrics/simulate.json
+      - reports/metrics/preprocess.json
+      - reports/metrics/train_pinn.json
+      - reports/metrics/train_baselines.json
+    params:
+      - base
+      - evaluate
+    outs:
+      - reports/REPORT.md:
+          cache: false
+      - reports/tables/table3.md:
+          cache: false
+      - reports/tables/table3.csv:
+          cache: false
+      - reports/tables/extra_table3_ood.md:
+          cache: false
+      - reports/tables/extra_table3_ood.csv:
+          cache: false
+      - reports/tables/extra_uncertainty.md:
+          cache: false
+      - reports/tables/extra_uncertainty.csv:
+          cache: false
+      - reports/tables/extra_uncertainty_ood.md:
+          cache: false
+      - reports/tables/extra_uncertainty_ood.csv:
+          cache: false
+      - reports/tables/extra_per_state.md:
+          cache: false
+      - reports/tables/extra_per_state.csv:
+          cache: false
+      - reports/tables/extra_per_state_ood.md:
+          cache: false
+      - reports/tables/extra_per_state_ood.csv:
+          cache: false
+      - reports/tables/extra_rollout.md:
+          cache: false
+      - reports/tables/extra_rollout.csv:
+          cache: false
+      - reports/tables/extra_rollout_ood.md:
+          cache: false
+      - reports/tables/extra_rollout_ood.csv:
+          cache: false
+      - reports/figures/fig03_paths.png:
+          cache: false
+      - reports/figures/fig04_xyz.png:
+          cache: false
+      - reports/figures/fig05_epistemic.png:
+          cache: false
+      - reports/figures/fig06_aleatoric.png:
+          cache: false
+      - reports/figures/fig07_combined.png:
+          cache: false
+      - reports/figures/fig09_error_gradient.png:
+          cache: false
+      - reports/figures/fig10_models.png:
+          cache: false
+      - reports/figures/extra_calibration.png:
+          cache: false
+      - reports/figures/extra_error_vs_horizon.png:
+          cache: false
+    metrics:
+      - reports/metrics/evaluate.json:
+          cache: false
+    plots:
+      - reports/plots/calibration.csv:
+          cache: false
+      - reports/plots/error_vs_horizon.csv:
           cache: false

@@ -356,6 +356,7 @@ def test_imported_code_is_listed_in_deps(stage_name: str) -> None:
 @pytest.mark.parametrize("stage_name", STAGE_NAMES)
 def test_deps_exist_or_are_outputs(stage_name: str) -> None:
     stages = _dvc_stages()
-    outs = {o for s in stages.values() for o in _entries(s.get("outs", []))}
+    outs = {o for s in stages.values() for kind in ("outs", "metrics", "plots")
+            for o in _entries(s.get(kind, []))}
     for dep in _entries(stages[stage_name].get("deps", [])):
         assert (REPO / dep).exists() or dep in outs, f"{stage_name}: dep {dep} does not exist"

@@ -54,6 +54,7 @@ __all__ = [
     "StageRun",
     "compute_dep_md5s",
     "ensure_experiment",
+    "flatten_metrics",
     "flatten_params",
     "resolve_repo_root",
     "stage_run",
@@ -254,6 +255,20 @@ def flatten_params(params: Any, prefix: str = "") -> dict[str, str]:
             out.update(flatten_params(value, name))
         else:
             out[name] = _param_str(value)
+    return out
+
+
+def flatten_metrics(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
+    """Nested dict -> ``{"a.b.c": float}`` of its finite numbers (bools, strings, None and
+    NaN/inf left out), for :meth:`StageRun.log_metrics`."""
+    out: dict[str, float] = {}
+    for k, v in metrics.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten_metrics(v, key + "."))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            if v == v and abs(v) != float("inf"):
+                out[key] = float(v)
     return out
 
 

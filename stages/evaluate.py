@@ -1,0 +1,50 @@
+"""DVC stage `evaluate`: every model on the test and OOD splits; tables, figures, REPORT.md.
+
+    python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models
+        --out-dir reports
+
+Writes reports/metrics/evaluate.json, reports/tables/table3.md and the extra tables,
+reports/plots/{calibration,error_vs_horizon}.csv, Figs. 3-7, 9, 10 and the extra figures in
+reports/figures/, and regenerates reports/REPORT.md from all the metrics files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import run_cli  # noqa: E402
+
+from uam_pinn import evaluation, report, tracking  # noqa: E402
+from uam_pinn.params import load_params  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--params", required=True, type=Path)
+    ap.add_argument("--data-dir", required=True, type=Path)
+    ap.add_argument("--models-dir", required=True, type=Path)
+    ap.add_argument("--out-dir", required=True, type=Path)
+    args = ap.parse_args(argv)
+    params = load_params(args.params)
+    e = params.evaluate
+    cfg = evaluation.EvalSettings(e.stride, e.rollout_segments, list(e.rollout_horizons_s),
+                                  list(e.coverage_levels), params.base.dt_s)
+    # Everything that can be refused is checked before any output is written.
+    models = evaluation.load_models(args.models_dir, args.data_dir / "scaler.json")
+    with tracking.stage_run("evaluate", {"base": params.base, "evaluate": e}) as run:
+        results = evaluation.run(models, args.data_dir, args.out_dir, cfg)
+        evaluation.save_metrics(results, args.out_dir / "metrics" / "evaluate.json")
+        path = report.write_report(args.out_dir)
+        run.log_metrics(tracking.flatten_metrics(results))
+        for sub in ("figures", "tables"):
+            run.log_artifact(args.out_dir / sub)
+        run.log_artifact(path)
+    print(f"report: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))

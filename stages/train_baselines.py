@@ -1,0 +1,109 @@
+"""DVC stage `train_baselines`: GMR, standard NN, physics-free ensemble, naive predictors.
+
+    python stages/train_baselines.py --params params.yaml --data-dir data/processed
+        --out-dir models/baselines [--reports-dir reports]
+
+Every model sees the PINN's training pairs (same split, segments, stride, horizon and
+normalisation) and is saved in its own subfolder with a ``config.json``, so evaluation loads
+them all with ``uam_pinn.models.predictor.load_predictor``. One MLflow run per model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import run_cli  # noqa: E402
+
+from uam_pinn import io, tracking  # noqa: E402
+from uam_pinn.data.validate import open_segments  # noqa: E402
+from uam_pinn.models import fit, gmr, naive  # noqa: E402
+from uam_pinn.models.training import make_pairs, normalisation_from  # noqa: E402
+from uam_pinn.params import Params, load_params  # noqa: E402
+
+SECTIONS = ("base", "model", "physics", "ensemble", "train", "baselines")
+
+
+def train_gmr(params: Params, data_dir: Path, out: Path) -> dict:
+    """Fit the GMR on (a seeded subset of) the PINN's training pairs and save it."""
+    open_segments(data_dir / "train.parquet", fit.COLUMNS)
+    df = pd.read_parquet(data_dir / "train.parquet", columns=list(fit.COLUMNS))
+    spec = fit.pinn_spec(params)
+    pairs = make_pairs(df, spec.model.horizon_steps, spec.stride, spec.n_segments)
+    norm = normalisation_from(json.loads((data_dir / "scaler.json").read_text()), pairs,
+                              spec.residual_scale)
+    s_t, s_next = pairs.s_t.double().numpy(), pairs.s_next.double().numpy()
+    centre, half = norm.centre.double().numpy(), norm.half_range.double().numpy()
+    if spec.model.target == "delta":
+        out_scale = norm.delta_std.double().numpy()
+        y = (s_next - s_t) / out_scale
+    else:
+        out_scale = half
+        y = (s_next - centre) / half
+    g = params.baselines.gmr
+    rng = np.random.default_rng([params.base.seed, 7])
+    pick = np.sort(rng.choice(len(s_t), size=min(g.max_samples, len(s_t)), replace=False))
+    weights, means, covs, info = gmr.fit_gmr((s_t[pick] - centre) / half, y[pick],
+                                             g.n_components, g.covariance_type, g.max_iter,
+                                             g.reg_covar, params.base.seed)
+    model = gmr.GmrPredictor(weights, means, covs, centre, half, out_scale, spec.model.target,
+                             spec.model.horizon_steps, info)
+    model.save(out)
+    return info
+
+
+def train_network(spec: fit.EnsembleSpec, data_dir: Path, out: Path, ckpt: Path,
+                  reports: Path) -> tuple[dict, list]:
+    info = fit.train_ensemble(spec, data_dir, out, ckpt / spec.name)
+    rows = fit.loss_rows(info["history"])
+    io.write_text(reports / "plots" / f"{spec.name}_loss.csv", pd.DataFrame(rows).to_csv(index=False))
+    return fit.loss_metrics(info["history"], info), rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--params", required=True, type=Path)
+    ap.add_argument("--data-dir", required=True, type=Path)
+    ap.add_argument("--out-dir", required=True, type=Path)
+    ap.add_argument("--reports-dir", default=Path("reports"), type=Path)
+    ap.add_argument("--checkpoint-dir", default=Path("models/.checkpoints"), type=Path)
+    args = ap.parse_args(argv)
+    params = load_params(args.params)
+    stage_params = {k: getattr(params, k) for k in SECTIONS}
+    metrics: dict[str, dict] = {}
+    out = args.out_dir
+
+    with tracking.stage_run("train_baselines", stage_params, run_name="train_baselines/gmr",
+                            tags={"model": "gmr"}) as run:
+        metrics["gmr"] = train_gmr(params, args.data_dir, out / "gmr")
+        run.log_metrics({k: float(v) for k, v in metrics["gmr"].items()
+                         if isinstance(v, (int, float))})
+        run.log_artifact(out / "gmr")
+
+    for spec in (fit.standard_nn_spec(params), fit.physics_free_spec(params)):
+        with tracking.stage_run("train_baselines", {**stage_params, "spec": spec},
+                                run_name=f"train_baselines/{spec.name}",
+                                tags={"model": spec.name}) as run:
+            metrics[spec.name], rows = train_network(spec, args.data_dir, out / spec.name,
+                                                     args.checkpoint_dir, args.reports_dir)
+            for row in rows:
+                run.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=row["epoch"])
+            run.log_metrics(metrics[spec.name])
+            run.log_artifact(out / spec.name)
+
+    horizon = params.model.horizon_steps
+    for model in (naive.Persistence(horizon), naive.ConstantVelocity(params.base.dt_s, horizon)):
+        naive.save(out / model.name, model)
+        metrics[model.name] = {"trained": False}
+    io.write_json(args.reports_dir / "metrics" / "train_baselines.json", metrics)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))

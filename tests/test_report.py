@@ -1,0 +1,332 @@
+"""Tests for uam_pinn.report: REPORT.md is built from the metrics alone and its claims flip with
+the numbers."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+
+from uam_pinn import report
+
+STATES = ("x", "y", "z", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
+HORIZONS = ("0.1", "1.0", "5.0", "10.0", "20.0")
+
+
+def _point(mse: float, pos_ft: float) -> dict[str, Any]:
+    per = {s: {"mse_n": mse, "rmse_n": math.sqrt(mse), "mae_n": 0.8 * math.sqrt(mse),
+               "rmse": 1.0, "mae": 0.8, "unit": "ft"} for s in STATES}
+    return {"mse_n": mse, "rmse_n": math.sqrt(mse), "mae_n": 0.8 * math.sqrt(mse),
+            "position_error_ft_mean": pos_ft, "position_error_ft_rms": 1.2 * pos_ft,
+            "per_state": per}
+
+
+def _unc(nll: float, epistemic: bool = True) -> dict[str, Any]:
+    one = {"nll_n": nll, "crps_n": 0.05, "coverage_95": 0.93, "width_95_n": 0.4,
+           "sigma_error_spearman": 0.6, "calibration": {"0.5": 0.48, "0.9": 0.88}}
+    kinds = ("combined", "aleatoric", "epistemic") if epistemic else ("combined", "aleatoric")
+    return {k: dict(one) for k in kinds}
+
+
+def _model(mse: float, us: float, pos_ft: float, prob: bool, epistemic: bool = True) -> dict:
+    rollout = {"position_error_ft_median": {h: 1.5 * (i + 1) for i, h in enumerate(HORIZONS)},
+               "position_error_ft_mean": {h: 2.0 * (i + 1) for i, h in enumerate(HORIZONS)},
+               "diverged": 0}
+    d: dict[str, Any] = {"predict_time_s": us * 0.08, "predict_us_per_sample": us,
+                         "point": _point(mse, pos_ft), "rollout": rollout,
+                         "physics": {"rms_trans": 0.03, "rms_rot": 0.04}}
+    if prob:
+        d["uncertainty"] = _unc(-1.2, epistemic)
+        d["sigma_by_regime"] = {"hover": 0.1, "transition": 0.3, "cruise": 0.2}
+        d["sigma_accel_ratio"] = 1.5
+        d["rollout"]["band_coverage_95"] = {h: 0.9 for h in HORIZONS}
+    return d
+
+
+def _split() -> dict[str, Any]:
+    return {"n_pairs": 80000, "n_segments": 200, "truth_physics": {"rms_trans": 0.01, "rms_rot": 0.02},
+            "models": {"pinn": _model(0.001234, 20.0, 0.5, True),
+                       "physics_free": _model(0.002, 20.0, 0.6, True),
+                       "standard_nn": _model(0.02, 5.0, 2.0, False),
+                       "gmr": _model(0.1, 8.0, 4.0, True, epistemic=False),
+                       "persistence": _model(0.5, 0.1, 9.0, False),
+                       "constant_velocity": _model(0.3, 0.1, 7.0, False)}}
+
+
+def make_metrics() -> dict[str, dict]:
+    """Numbers for which every claim holds."""
+    return {
+        "evaluate": {"config": {"target": "delta", "horizon_steps": 1, "dt_s": 0.005, "stride": 10,
+                                "members": 50, "lambda": 1.0,
+                                "rollout_horizons_s": [0.1, 1.0, 5.0, 10.0, 20.0],
+                                "rollout_segments": 200},
+                     "test": _split(), "ood": _split()},
+        "train_pinn": {"ITL": 0.5646, "FTL": 0.2964880, "wall_time_s": 817.4, "n_pairs": 31960},
+        "train_baselines": {
+            "gmr": {"fit_time_s": 3.0, "n_samples": 1000},
+            "standard_nn": {"ITL": 1.1, "FTL": 0.05, "wall_time_s": 60.0, "n_pairs": 31960},
+            "physics_free": {"ITL": 0.9, "FTL": 0.2, "wall_time_s": 700.0, "n_pairs": 31960},
+            "persistence": {"trained": False}},
+        "simulate": {"n_segments": 999, "n_diverged": 1, "airspeed_kt_min.hover": 0.2,
+                     "airspeed_kt_max.hover": 31.3},
+        "preprocess": {"n_train_segments": 799, "n_test_segments": 200, "n_ood_segments": 97},
+        "table1": {"rows": [{"name": "initial", "n_segments": 50, "epochs": 20, "lr": 0.001,
+                             "members": 10, "lambda": 1.0, "ITL": 0.9, "FTL": 0.7,
+                             "test_mse_n": 0.01, "physics_free_test_mse_n": 0.02},
+                            {"name": "optimal", "n_segments": 1000, "epochs": 100, "lr": 0.005,
+                             "members": 50, "lambda": 1.0, "ITL": 0.56, "FTL": 0.29,
+                             "test_mse_n": 0.001}]},
+    }
+
+
+def claim(key: str) -> report.Claim:
+    return next(c for c in report.CLAIMS if c.key == key)
+
+
+def _models(m: dict) -> dict:
+    return m["evaluate"]["test"]["models"]
+
+
+def _swap(m: dict, a: str, b: str, *path: str) -> None:
+    """Swap the value at ``path`` between models ``a`` and ``b`` on the test split."""
+    da, db = _models(m)[a], _models(m)[b]
+    for k in path[:-1]:
+        da, db = da[k], db[k]
+    da[path[-1]], db[path[-1]] = db[path[-1]], da[path[-1]]
+
+
+def _swap_regimes(m: dict) -> None:
+    s = _models(m)["pinn"]["sigma_by_regime"]
+    s["hover"], s["transition"] = s["transition"], s["hover"]
+
+
+def _swap_table1(m: dict) -> None:
+    r = m["table1"]["rows"][0]
+    r["test_mse_n"], r["physics_free_test_mse_n"] = r["physics_free_test_mse_n"], r["test_mse_n"]
+
+
+FLIPS: dict[str, list[Callable[[dict], None]]] = {
+    "beats_all": [lambda m: _swap(m, "pinn", "standard_nn", "point"),
+                  lambda m: _swap(m, "pinn", "gmr", "point"),
+                  lambda m: _models(m)["pinn"]["point"].update(mae_n=1.0),
+                  lambda m: _models(m)["gmr"]["point"].update(mse_n=0.001),  # PINN beats NN only
+                  lambda m: _models(m)["standard_nn"]["point"].update(rmse_n=0.01)],  # GMR only
+    "order_nn": [lambda m: _swap(m, "pinn", "standard_nn", "point", "mse_n"),
+                 lambda m: _models(m)["standard_nn"]["point"].update(mse_n=0.009)],
+    "two_orders_gmr": [lambda m: _swap(m, "pinn", "gmr", "point", "mse_n"),
+                       lambda m: _models(m)["gmr"]["point"].update(mse_n=0.04)],
+    "bands_widen": [_swap_regimes, lambda m: _models(m)["pinn"].update(sigma_accel_ratio=1 / 1.5),
+                    lambda m: _models(m)["pinn"]["sigma_by_regime"].update(cruise=0.4)],
+    "limited_data": [_swap_table1],
+    "physics_default": [lambda m: _swap(m, "pinn", "physics_free", "point", "mse_n"),
+                        lambda m: _models(m)["physics_free"]["point"].update(mse_n=0.001234)],  # tie
+    "compute_time": [lambda m: _models(m)["pinn"].update(predict_us_per_sample=60.0)],
+}
+
+MISSING: dict[str, list[Callable[[dict], None]]] = {
+    "beats_all": [lambda m: _models(m).pop("gmr"), lambda m: _models(m)["pinn"]["point"].pop("rmse_n")],
+    "order_nn": [lambda m: _models(m).pop("standard_nn"),
+                 lambda m: _models(m)["pinn"]["point"].update(mse_n=float("nan"))],
+    "two_orders_gmr": [lambda m: _models(m)["gmr"].pop("point")],
+    "bands_widen": [lambda m: _models(m)["pinn"].pop("sigma_by_regime"),
+                    lambda m: _models(m)["pinn"].pop("sigma_accel_ratio")],
+    "limited_data": [lambda m: m.pop("table1"),
+                     lambda m: m["table1"]["rows"][0].pop("physics_free_test_mse_n"),
+                     lambda m: m["table1"]["rows"][0].update(n_segments=100)],
+    "physics_default": [lambda m: _models(m).pop("physics_free")],
+    "compute_time": [lambda m: _models(m)["standard_nn"].pop("predict_us_per_sample"),
+                     lambda m: m.pop("evaluate")],
+}
+
+
+def test_every_claim_has_cases() -> None:
+    keys = {c.key for c in report.CLAIMS}
+    assert keys == set(FLIPS) == set(MISSING)
+    assert all(c.threshold and c.text for c in report.CLAIMS)
+
+
+@pytest.mark.parametrize("key", sorted(FLIPS))
+def test_claim_holds_on_fixture(key: str) -> None:
+    measurement, verdict = claim(key).evaluate(make_metrics())
+    assert verdict == report.HOLDS, measurement
+
+
+@pytest.mark.parametrize("key,i", [(k, i) for k, fs in sorted(FLIPS.items()) for i in range(len(fs))])
+def test_claim_flips_when_numbers_flip(key: str, i: int) -> None:
+    m = make_metrics()
+    FLIPS[key][i](m)
+    measurement, verdict = claim(key).evaluate(m)
+    assert verdict == report.FAILS, measurement
+
+
+@pytest.mark.parametrize("key,i", [(k, i) for k, fs in sorted(MISSING.items()) for i in range(len(fs))])
+def test_claim_not_measured_without_inputs(key: str, i: int) -> None:
+    m = make_metrics()
+    MISSING[key][i](m)
+    assert claim(key).evaluate(m)[1] == report.UNMEASURED
+
+
+def test_limited_data_not_measured_names_table1() -> None:
+    m = make_metrics()
+    m.pop("table1")
+    assert "reports/tables/table1.md" in claim("limited_data").evaluate(m)[0]
+
+
+@pytest.mark.parametrize("nn_mse,verdict", [(0.01, report.HOLDS), (0.0099, report.FAILS)])
+def test_order_nn_threshold_is_ten(nn_mse: float, verdict: str) -> None:
+    m = make_metrics()
+    _models(m)["pinn"]["point"]["mse_n"] = 0.001
+    _models(m)["standard_nn"]["point"]["mse_n"] = nn_mse
+    assert claim("order_nn").evaluate(m)[1] == verdict
+
+
+@pytest.mark.parametrize("gmr_mse,verdict", [(0.05, report.HOLDS), (0.0499, report.FAILS)])
+def test_two_orders_threshold_is_fifty(gmr_mse: float, verdict: str) -> None:
+    m = make_metrics()
+    _models(m)["pinn"]["point"]["mse_n"] = 0.001
+    _models(m)["gmr"]["point"]["mse_n"] = gmr_mse
+    assert claim("two_orders_gmr").evaluate(m)[1] == verdict
+
+
+@pytest.mark.parametrize("pinn_us,verdict", [(50.0, report.HOLDS), (50.5, report.FAILS)])
+def test_compute_time_threshold_is_ten_x_fastest(pinn_us: float, verdict: str) -> None:
+    m = make_metrics()  # NN 5 us is the faster baseline
+    _models(m)["pinn"]["predict_us_per_sample"] = pinn_us
+    assert claim("compute_time").evaluate(m)[1] == verdict
+
+
+def _section(text: str, title: str) -> str:
+    start = text.index(f"## {title}")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end >= 0 else None]
+
+
+def _table_rows(section: str) -> list[list[str]]:
+    rows = [ln for ln in section.splitlines() if ln.startswith("|")]
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in rows[2:]]  # skip header, rule
+
+
+def test_render_has_every_section_and_figure() -> None:
+    text = report.render(make_metrics(), ["fig02_profiles.png", "fig08_pinn_loss.png"])
+    for title in ("Data set", "Configuration", "Training", "Table 1", "Table 2",
+                  "Table 3 (test split)", "Table 3 (out-of-distribution split)",
+                  "Uncertainty (test split)", "Uncertainty (out-of-distribution split)",
+                  "Rollout (test split)", "Rollout (out-of-distribution split)", "Claims", "Figures"):
+        assert f"## {title}" in text, title
+    assert "![fig02_profiles](figures/fig02_profiles.png)" in text
+    assert "![fig08_pinn_loss](figures/fig08_pinn_loss.png)" in text
+    assert "| 799 " in _section(text, "Data set")
+    assert "0.2 to 31.3" in text
+
+
+def test_table3_rows_in_model_order_with_formatted_numbers() -> None:
+    m = make_metrics()
+    _models(m).pop("physics_free")
+    _models(m)["standard_nn"]["physics"]["rms_rot"] = float("nan")
+    rows = _table_rows(_section(report.render(m), "Table 3 (test split)"))
+    assert [r[0] for r in rows] == ["PINN ensemble", "standard NN", "GMR", "persistence",
+                                    "constant velocity"]
+    assert rows[0][1] == "0.001234" and rows[0][2] == f"{math.sqrt(0.001234):.4g}"
+    assert rows[1][6] == "n/a"
+    assert rows[0][7] == "20"
+
+
+def test_uncertainty_and_rollout_tables() -> None:
+    text = report.render(make_metrics())
+    rows = _table_rows(_section(text, "Uncertainty (test split)"))
+    kinds = [(r[0], r[1]) for r in rows if r[1] in ("combined", "aleatoric", "epistemic")]
+    assert ("GMR", "aleatoric") in kinds and ("GMR", "epistemic") not in kinds
+    assert ("PINN ensemble", "epistemic") in kinds
+    assert all(r[0] not in ("standard NN", "persistence") for r in rows)
+    roll = _section(text, "Rollout (test split)")
+    assert "20.0 s" in roll and "diverged" in roll and "95% band coverage" in roll
+    cov = roll[roll.index("95% band coverage"):]
+    assert "standard NN" not in cov and "PINN ensemble" in cov
+
+
+def test_claims_table_follows_the_numbers() -> None:
+    m = make_metrics()
+    rows = {r[0]: r[3] for r in _table_rows(_section(report.render(m), "Claims"))}
+    assert rows["PINN MSE an order of magnitude below NN"] == "holds"
+    _swap(m, "pinn", "standard_nn", "point", "mse_n")
+    rows = {r[0]: r[3] for r in _table_rows(_section(report.render(m), "Claims"))}
+    assert rows["PINN MSE an order of magnitude below NN"] == "does not hold"
+    assert len(rows) == len(report.CLAIMS)
+
+
+def test_paper_values_only_table2_and_table3_not_available() -> None:
+    text = report.render(make_metrics())
+    assert "1.4851" in _section(text, "Table 2")
+    assert "not comparable" in _section(text, "Table 2")
+    for title in ("Table 3 (test split)", "Table 3 (out-of-distribution split)", "Table 1"):
+        sec = _section(text, title)
+        assert report.NOT_AVAILABLE in sec
+        assert all(r[-1] == "not available" for r in _table_rows(sec)), title
+    assert set(report.PAPER) == {"table2"}
+
+
+def test_missing_optional_inputs_do_not_crash() -> None:
+    m = make_metrics()
+    m.pop("table1")
+    m["evaluate"].pop("ood")
+    text = report.render(m)
+    assert "Table 1 sweep not run" in _section(text, "Table 1")
+    assert "has not been evaluated" in _section(text, "Table 3 (out-of-distribution split)")
+    bare = report.render({})
+    assert "## Claims" in bare and "No figures." in bare
+    assert bare.count("not measured") == len(report.CLAIMS)
+
+
+def _write_reports(root: Path, metrics: dict[str, dict]) -> None:
+    (root / "metrics").mkdir(parents=True)
+    (root / "figures").mkdir()
+    (root / "tables").mkdir()
+    for stem, obj in metrics.items():
+        dest = root / ("tables" if stem == "table1" else "metrics") / f"{stem}.json"
+        dest.write_text(json.dumps(obj))
+    for name in ("fig08_pinn_loss.png", "fig02_profiles.png"):
+        (root / "figures" / name).write_bytes(b"\x89PNG")
+
+
+def test_write_report_regenerates_from_metrics(tmp_path: Path) -> None:
+    m = make_metrics()
+    _write_reports(tmp_path, m)
+    path = report.write_report(tmp_path)
+    assert path == tmp_path / "REPORT.md"
+    first = path.read_text()
+    assert first == report.render(m, ["fig02_profiles.png", "fig08_pinn_loss.png"])
+    assert first.index("fig02_profiles") < first.index("fig08_pinn_loss.png")
+    assert "Table 1 sweep not run" not in first  # table1.json was read
+
+    ev = copy.deepcopy(m["evaluate"])
+    ev["test"]["models"]["pinn"]["point"]["mse_n"] = 0.0456789
+    (tmp_path / "metrics" / "evaluate.json").write_text(json.dumps(ev))
+    assert report.main(["--reports-dir", str(tmp_path)]) == 0
+    second = path.read_text()
+    assert second != first and "0.04568" in second and "0.04568" not in first
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".REPORT")]  # no temp left
+
+
+def test_write_report_on_empty_dir(tmp_path: Path) -> None:
+    text = report.write_report(tmp_path).read_text()
+    assert "## Claims" in text and "No simulate/preprocess metrics found." in text
+
+
+def test_module_cli(tmp_path: Path) -> None:
+    _write_reports(tmp_path, make_metrics())
+    out = subprocess.run([sys.executable, "-m", "uam_pinn.report", "--reports-dir", str(tmp_path)],
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(tmp_path / "REPORT.md")
+    assert (tmp_path / "REPORT.md").is_file()
+
+
+def test_fmt() -> None:
+    assert report.fmt(None) == "n/a" and report.fmt(float("nan")) == "n/a"
+    assert report.fmt(0.123456) == "0.1235" and report.fmt(12) == "12"
+    assert report.fmt("Adam") == "Adam" and report.fmt([0.1, 1.0]) == "0.1, 1"
