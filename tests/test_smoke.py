@@ -16,10 +16,16 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
+
+#: Runs the train_baselines stage logs, one per trained model.
+BASELINE_RUNS = ("gmr", "standard_nn", "physics_free")
+#: The paper's figures the pipeline must produce (file name prefixes in reports/figures).
+PAPER_FIGURES = ("fig02", "fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10")
 
 #: Tiny values for the smoke run. Only keys that exist in the repo's params.yaml are
 #: overridden, so a renamed key cannot make the copy's params invalid by itself.
@@ -28,6 +34,9 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
     "train": {"epochs": 2, "batch_size": 64, "stride": 50, "n_segments": 4, "threads": 1},
     "model": {"hidden": [16, 16]},
     "preprocess": {"chunk_segments": 4},
+    "baselines": {"gmr": {"n_components": 2, "covariance_type": "full", "max_samples": 200,
+                          "max_iter": 100, "reg_covar": 1e-6}},
+    "evaluate": {"stride": 20, "rollout_horizons_s": [0.05, 0.5, 2.0]},
 }
 
 
@@ -137,6 +146,28 @@ def test_repro_succeeds_and_writes_every_declared_output(smoke: dict[str, Any]) 
     assert set(lock["stages"]) == set(stages)
 
 
+def test_report_lists_every_paper_figure_and_table_and_they_exist(smoke: dict[str, Any]) -> None:
+    """REPORT.md embeds every figure of reports/figures (the paper's Figs. 2-10 among them) and
+    every image or table it links to exists."""
+    _ok(smoke["repro"])
+    reports = smoke["root"] / "reports"
+    text = (reports / "REPORT.md").read_text()
+    for fig in PAPER_FIGURES:
+        matches = list((reports / "figures").glob(f"{fig}*.png"))
+        assert matches, f"{fig} missing from reports/figures"
+        assert any(f"figures/{m.name}" in text for m in matches), f"{fig} not in REPORT.md"
+    for link in re.findall(r"\]\(([^)]+)\)", text):
+        if not link.startswith("http"):
+            assert (reports / link).exists(), f"REPORT.md links to missing {link}"
+    for title in ("Table 1", "Table 2", "Table 3", "claim"):
+        assert title.lower() in text.lower(), title
+    evaluate = json.loads((reports / "metrics" / "evaluate.json").read_text())
+    assert set(evaluate["test"]["models"]) == set(BASELINE_RUNS) | {
+        "pinn", "persistence", "constant_velocity"}
+    for name, m in evaluate["test"]["models"].items():
+        assert np.isfinite(m["point"]["mse_n"]), name
+
+
 def test_second_repro_is_a_no_op_and_status_clean(smoke: dict[str, Any]) -> None:
     _ok(smoke["repro"])
     root, env = smoke["root"], smoke["env"]
@@ -156,16 +187,19 @@ def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) 
     lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
     for name in smoke["dvc_yaml"]["stages"]:
         mine = [r for r in runs if r["tags"].get("dvc_stage") == name]
-        assert len(mine) == 1, f"stage {name}: {len(mine)} runs"
-        run = mine[0]
-        assert run["status"] == "FINISHED" and run["name"] == name
-        assert run["tags"].get("git_commit") == smoke["head"]
+        # One run per stage; train_baselines logs one per trained model (train_baselines/<model>).
+        expected = {f"train_baselines/{m}" for m in BASELINE_RUNS} if name == "train_baselines" \
+            else {name}
+        assert sorted(r["name"] for r in mine) == sorted(expected), f"stage {name}: {mine}"
         deps = {d["path"]: d["md5"] for d in lock[name].get("deps", [])}
         assert deps, name
-        tags = {k[len("dep_md5."):]: v for k, v in run["tags"].items()
-                if k.startswith("dep_md5.")}
-        assert tags == deps, f"stage {name}: dep_md5 tags != dvc.lock"
-        assert run["params"], f"stage {name} logged no params"
+        for run in mine:
+            assert run["status"] == "FINISHED"
+            assert run["tags"].get("git_commit") == smoke["head"]
+            tags = {k[len("dep_md5."):]: v for k, v in run["tags"].items()
+                    if k.startswith("dep_md5.")}
+            assert tags == deps, f"stage {name}: dep_md5 tags != dvc.lock"
+            assert run["params"], f"stage {name} logged no params"
 
 
 def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> None:
@@ -181,9 +215,11 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
     new = [r for r in _runs(root / "mlflow.db") if r["id"] not in before]
     for stage in ran:
         mine = [r for r in new if r["tags"].get("dvc_stage") == stage]
-        assert len(mine) == 1, f"{stage}: {len(mine)} new runs"
-        assert mine[0]["status"] == "FINISHED"
-        assert mine[0]["tags"].get("dvc_exp_name") == exp, mine[0]["tags"]
+        assert len(mine) == (len(BASELINE_RUNS) if stage == "train_baselines" else 1), \
+            f"{stage}: {len(mine)} new runs"
+        for run in mine:
+            assert run["status"] == "FINISHED"
+            assert run["tags"].get("dvc_exp_name") == exp, run["tags"]
     sim = next(r for r in new if r["tags"].get("dvc_stage") == "simulate")
     assert sim["params"]["simulate.n_segments"] == "4"
     metrics = json.loads((root / "reports" / "metrics" / "simulate.json").read_text())
