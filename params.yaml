@@ -92,3 +92,6 @@ evaluate:
   rollout_segments: 0       # test/OOD segments rolled out over their whole 20 s; 0 = all
   rollout_horizons_s: [0.1, 1.0, 5.0, 10.0, 20.0]
   coverage_levels: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
+
+tracking:
+  required: false           # false: tracking server unreachable -> one warning, outputs still written

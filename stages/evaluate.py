@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
                                   list(e.coverage_levels), params.base.dt_s)
     # Everything that can be refused is checked before any output is written.
     models = evaluation.load_models(args.models_dir, args.data_dir / "scaler.json")
-    with tracking.stage_run("evaluate", {"base": params.base, "evaluate": e}) as run:
+    with tracking.stage_run("evaluate", {"base": params.base, "evaluate": e},
+                            required=params.tracking.required) as run:
         results = evaluation.run(models, args.data_dir, args.out_dir, cfg)
         evaluation.save_metrics(results, args.out_dir / "metrics" / "evaluate.json")
         path = report.write_report(args.out_dir)

@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
                            pp.derivative.window, pp.derivative.order,
                            tuple(pp.filter.k_sweep), pp.filter.sweep_segments)
     out, reports = args.out_dir, args.reports_dir
-    with tracking.stage_run("preprocess", params={"base": params.base, "preprocess": pp}) as run:
+    with tracking.stage_run("preprocess", params={"base": params.base, "preprocess": pp},
+                            required=params.tracking.required) as run:
         t0 = time.perf_counter()
         # Work in a temporary folder beside the output, so a failure leaves no output folder.
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out_dir
 
     with tracking.stage_run("train_baselines", stage_params, run_name="train_baselines/gmr",
-                            tags={"model": "gmr"}) as run:
+                            tags={"model": "gmr"}, required=params.tracking.required) as run:
         metrics["gmr"] = train_gmr(params, args.data_dir, out / "gmr")
         run.log_metrics({k: float(v) for k, v in metrics["gmr"].items()
                          if isinstance(v, (int, float))})
@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     for spec in (fit.standard_nn_spec(params), fit.physics_free_spec(params)):
         with tracking.stage_run("train_baselines", {**stage_params, "spec": spec},
                                 run_name=f"train_baselines/{spec.name}",
-                                tags={"model": spec.name}) as run:
+                                tags={"model": spec.name},
+                                required=params.tracking.required) as run:
             metrics[spec.name], rows = train_network(spec, args.data_dir, out / spec.name,
                                                      args.checkpoint_dir, args.reports_dir)
             for row in rows:

@@ -36,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     params = load_params(args.params)
     stage_params = {k: getattr(params, k) for k in ("base", "model", "physics", "ensemble", "train")}
-    with tracking.stage_run("train_pinn", params=stage_params) as run:
+    with tracking.stage_run("train_pinn", params=stage_params,
+                            required=params.tracking.required) as run:
         info = fit.train_ensemble(fit.pinn_spec(params), args.data_dir, args.out_dir,
                                   args.checkpoint_dir, args.shard,
                                   {"params": params.model_dump(mode="json")})

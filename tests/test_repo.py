@@ -222,7 +222,8 @@ def test_library_code_never_reads_params_yaml() -> None:
 @pytest.mark.parametrize("stage_name", STAGE_NAMES)
 def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
     """Every params section a stage reads (``params.<section>``) is in its dvc.yaml ``params``,
-    so changing it re-runs the stage."""
+    so changing it re-runs the stage. ``tracking`` (only whether MLflow must be reachable) is
+    exempt: it changes no output, and toggling it must not re-run the pipeline."""
     from uam_pinn.params import Params
 
     stage = _dvc_stages()[stage_name]
@@ -236,6 +237,7 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
     listed = {(e if isinstance(e, str) else next(iter(e))).split(".")[0]
               for e in stage.get("params", [])}
     assert used, f"{stage_name}: no params section read?"
+    used -= {"tracking"}
     assert used <= listed, f"{stage_name}: reads {sorted(used - listed)} not in dvc.yaml params"
 
 

@@ -224,3 +224,37 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
     assert sim["params"]["simulate.n_segments"] == "4"
     metrics = json.loads((root / "reports" / "metrics" / "simulate.json").read_text())
     assert metrics["n_segments"] == 4
+
+
+def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> None:
+    """The documented Table 1 command queues its configurations as DVC experiments, runs them
+    with 2 queue workers into the one SQLite MLflow DB (each run tagged with its experiment
+    name), and writes table1.{md,csv,json} and Fig. 8a/8b from the experiments' results."""
+    _ok(smoke["repro"])
+    root, env = smoke["root"], smoke["env"]
+    before = {r["id"] for r in _runs(root / "mlflow.db")}
+    scale = json.dumps({"train.epochs": 2, "ensemble.members": 2, "train.n_segments": 4,
+                        "model.hidden": [16, 16]})
+    res = _run(["python", "-m", "uam_pinn.table1", "run", "--jobs", "2", "--scale", scale],
+               root, env, timeout=560)
+    _ok(res)
+    table = json.loads((root / "reports" / "tables" / "table1.json").read_text())
+    from uam_pinn.table1 import CONFIGS
+
+    rows = {r["name"]: r for r in table["rows"]}
+    assert set(rows) == set(CONFIGS)
+    for name, row in rows.items():
+        assert row["lr"] == pytest.approx(CONFIGS[name]["train.lr"])
+        assert np.isfinite(row["ITL"]) and np.isfinite(row["FTL"]), row
+        assert row["test_mse_n"] is not None and row["physics_free_test_mse_n"] is not None
+    # lr 1e-5 barely moves the loss in 2 epochs; lr 0.005 moves it further
+    assert abs(rows["t1-initial"]["ITL"] - rows["t1-initial"]["FTL"]) < abs(
+        rows["t1-small-data"]["ITL"] - rows["t1-small-data"]["FTL"])
+    for fig in ("fig08a_initial.png", "fig08b_optimised.png"):
+        assert (root / "reports" / "figures" / fig).stat().st_size > 0
+    assert "t1-optimal" in (root / "reports" / "tables" / "table1.md").read_text()
+    new = [r for r in _runs(root / "mlflow.db") if r["id"] not in before]
+    tagged = {r["tags"].get("dvc_exp_name") for r in new}
+    assert set(CONFIGS) <= tagged, tagged
+    assert all(r["status"] == "FINISHED" for r in new), [(r["name"], r["status"]) for r in new]
+    assert "database is locked" not in res.stdout + res.stderr

@@ -181,3 +181,26 @@ def error_vs_horizon(horizons: list[float], errors: dict[str, list[float]], titl
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def loss_curves(history, title: str) -> plt.Figure:
+    """Fig. 8a/8b: member-mean data, translational, rotational and total loss per epoch, with
+    +/- one member std, from a ``reports/plots/pinn_loss.csv`` table (epoch 0 = before training).
+    """
+    names = ("data", "trans", "rot", "total")
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    for ax, name in zip(axes, names):
+        mean, std = history[f"{name}_mean"].to_numpy(), history[f"{name}_std"].to_numpy()
+        ax.plot(history["epoch"], mean, lw=1.5, label="member mean")
+        ax.fill_between(history["epoch"], mean - std, mean + std, alpha=0.25,
+                        label="+/- 1 std over members")
+        ax.set_title(name)
+        ax.set_xlabel("epoch (0 = before training)")
+        ax.grid(alpha=0.3)
+        if np.all(mean - std > 0):
+            ax.set_yscale("log")
+    axes[0].set_ylabel("loss (dimensionless)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -9,6 +9,7 @@ one line naming the key, the value and what is allowed.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -302,6 +303,14 @@ class EvaluateParams(_Section):
         0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
 
 
+class TrackingParams(_Section):
+    """MLflow tracking of the stages (where: ``MLFLOW_TRACKING_URI`` or the repo's mlflow.db)."""
+
+    # false: an unreachable tracking server gives one warning and the stage still writes all
+    # its DVC outputs; true: the stage fails before doing any work.
+    required: bool = False
+
+
 class Params(_Section):
     """The whole ``params.yaml``."""
 
@@ -314,6 +323,7 @@ class Params(_Section):
     train: TrainParams = TrainParams()
     baselines: BaselinesParams = BaselinesParams()
     evaluate: EvaluateParams = EvaluateParams()
+    tracking: TrackingParams = TrackingParams()
 
     @model_validator(mode="after")
     def _cross_section(self) -> "Params":
@@ -372,7 +382,9 @@ def parse_params(raw: Any, source: str = "params") -> Params:
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that refuses a key given twice in one mapping (YAML would keep the last)."""
+    """SafeLoader that refuses a key given twice in one mapping (YAML would keep the last) and
+    reads floats as YAML 1.2 does: PyYAML (YAML 1.1) takes ``1e-5`` for a string, while DVC
+    (ruamel, YAML 1.2) writes ``dvc exp run -S train.lr=1e-5`` exactly so."""
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
         seen = set()
@@ -383,6 +395,18 @@ class _UniqueKeyLoader(yaml.SafeLoader):
                     None, None, f"duplicate key {key!r}", key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep)
+
+
+# YAML 1.2 floats ("1e-5", "5E3" as well as YAML 1.1's "1.0e-05", ".inf"), replacing 1.1's rule.
+_UniqueKeyLoader.yaml_implicit_resolvers = {
+    k: [(tag, rx) for tag, rx in v if tag != "tag:yaml.org,2002:float"]
+    for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+\.[0-9]*)(?:[eE][-+]?[0-9]+)?
+                  |[-+]?[0-9]+[eE][-+]?[0-9]+
+                  |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
 
 
 def load_params(path: str | Path) -> Params:

@@ -40,7 +40,8 @@ class Rollout:
 def rollout(model: Predictor, s0: np.ndarray, n_steps: int, progress: bool = False) -> Rollout:
     """Advance (N, 12) initial states ``n_steps`` model steps with every member."""
     m = model.n_members
-    states = np.broadcast_to(np.asarray(s0, dtype=np.float64), (m, *s0.shape)).copy()
+    s0 = np.asarray(s0, dtype=np.float64)
+    states = np.broadcast_to(s0, (m, *s0.shape)).copy()
     mean = np.empty((s0.shape[0], n_steps + 1, s0.shape[1]))
     std = np.empty_like(mean) if m > 1 else None
     mean[:, 0] = states.mean(axis=0)

@@ -445,6 +445,58 @@ def _default_tags() -> dict[str, str]:
         return {}
 
 
+class TrackingUnavailable(RuntimeError):
+    """MLflow tracking cannot be reached and ``tracking.required`` is true (one-line message)."""
+
+
+class NullRun:
+    """Stand-in for :class:`StageRun` when tracking is unreachable and not required: every
+    logging call is a no-op, so the stage still writes all its DVC outputs."""
+
+    run_id = None
+    ui_url = ""
+
+    def __init__(self, stage: str) -> None:
+        self.stage = stage
+
+    def __getattr__(self, name: str) -> Callable[..., None]:
+        if name.startswith(("log_", "set_")):
+            return lambda *args, **kwargs: None
+        raise AttributeError(name)
+
+
+@contextlib.contextmanager
+def _probe_settings() -> Iterator[None]:
+    """Fail fast while checking that tracking is reachable (MLflow's HTTP client would
+    otherwise retry with backoff for minutes)."""
+    saved = {k: os.environ.get(k) for k in ("MLFLOW_HTTP_REQUEST_MAX_RETRIES",
+                                            "MLFLOW_HTTP_REQUEST_TIMEOUT")}
+    os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] = "0"
+    os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] = "5"
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+_warned: set[str] = set()
+
+
+def check_tracking(uri: str | None = None) -> str:
+    """Experiment id at ``uri``, or :class:`TrackingUnavailable` with a one-line reason."""
+    uri = uri or tracking_uri()
+    try:
+        with _probe_settings():
+            return ensure_experiment(uri=uri)
+    except Exception as exc:  # noqa: BLE001 - any failure means "unreachable" here
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        raise TrackingUnavailable(f"MLflow tracking at {uri} is unreachable ({first})") from None
+
+
 @contextlib.contextmanager
 def stage_run(
     stage: str,
@@ -454,7 +506,8 @@ def stage_run(
     tags: Mapping[str, Any] | None = None,
     hash_deps: bool = True,
     run_name: str | None = None,
-) -> Iterator[StageRun]:
+    required: bool = False,
+) -> Iterator[StageRun | NullRun]:
     """Runs one MLflow run, named ``stage``, around a pipeline stage.
 
     Logs flattened ``params`` and these tags: ``git_commit``, ``git_dirty``,
@@ -473,12 +526,26 @@ def stage_run(
         hash_deps: Set False to skip the ``dep_md5.*`` tags.
         run_name: Run name when a stage logs several runs (e.g. one per baseline model);
             defaults to ``stage``.
+        required: params ``tracking.required``. If tracking is unreachable (bad URI, server
+            down): True raises :class:`TrackingUnavailable` before the stage does any work;
+            False warns once and yields a :class:`NullRun`, so outputs are still written.
 
     Yields:
         A :class:`StageRun` for logging metrics and artifacts.
     """
     uri = tracking_uri(repo_root)
-    exp_id = ensure_experiment(uri=uri)
+    try:
+        exp_id = check_tracking(uri)
+    except TrackingUnavailable as exc:
+        if required:
+            raise TrackingUnavailable(f"{exc}; tracking.required is true") from None
+        if uri not in _warned:
+            log.warning("tracking: %s; continuing without MLflow logging "
+                        "(set tracking.required: true to fail instead)", exc)
+            print(f"warning: {exc}; the stage runs without MLflow logging", file=sys.stderr)
+            _warned.add(uri)
+        yield NullRun(stage)
+        return
     client = _client(uri)
     dvc_stage = os.environ.get("DVC_STAGE") or stage
     all_tags: dict[str, Any] = {**_git_tags(), "dvc_stage": dvc_stage}

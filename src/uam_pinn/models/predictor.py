@@ -67,11 +67,10 @@ class Predictor(ABC):
         """(N, 12) physical states -> prediction of the state ``horizon_steps`` later."""
 
     def step(self, states: np.ndarray) -> np.ndarray:
-        """(M, N, 12) member states -> (M, N, 12) member means (rollouts)."""
-        if states.shape[0] != self.n_members:
-            raise ValueError(f"{self.name}: step expects {self.n_members} member states, got "
-                             f"{states.shape[0]}")
-        return self.predict(states[0]).mean[None]
+        """(M, N, 12) member states -> (M, N, 12) member means (rollouts). The default
+        advances each member state with ``predict``; ensembles override it so that member m
+        is applied to state m only."""
+        return np.stack([self.predict(s).mean for s in states])
 
 
 def ensemble_moments(means: np.ndarray, variances: np.ndarray | None) -> Prediction:

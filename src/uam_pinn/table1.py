@@ -1,0 +1,187 @@
+"""Paper Table 1 and Fig. 8a/8b: configurations queued as DVC experiments, then collected.
+
+    python -m uam_pinn.table1 run [--jobs 1]    # queue the configurations and run the queue
+    python -m uam_pinn.table1 collect           # write reports/tables/table1.{md,csv,json}
+                                                # and reports/figures/fig08{a,b}_*.png
+
+The paper's Table 1 compares configurations by dataset size, epochs, learning rate, nodes and
+number of models, with the initial and final total loss (ITL, FTL). Its exact rows are not
+available to this project, so ``CONFIGS`` spans the two dataset sizes the paper names (50 and
+1000 segments) and the two learning rates it gives (1e-5 in the text, 0.005 in Table 2), with
+the paper's 100 epochs, 128 nodes and 50 models. Each configuration is a ``dvc exp run --queue``
+with ``-S`` overrides of params.yaml, so the whole pipeline (including the physics-free
+ensemble and the evaluation) runs per configuration and ``dvc exp show`` / the MLflow UI line
+the runs up. ``collect`` reads ``dvc exp show --json`` and the loss curves committed in each
+experiment (``git show <rev>:reports/plots/pinn_loss.csv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io as _io
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from uam_pinn import io
+
+#: name -> params.yaml overrides. "initial" is the paper text's setting, "optimal" Table 2's.
+CONFIGS: dict[str, dict[str, Any]] = {
+    "t1-initial": {"train.n_segments": 50, "train.epochs": 100, "train.lr": 1e-5,
+                   "model.hidden": [128, 128], "ensemble.members": 50},
+    "t1-small-data": {"train.n_segments": 50, "train.epochs": 100, "train.lr": 0.005,
+                      "model.hidden": [128, 128], "ensemble.members": 50},
+    "t1-low-lr": {"train.n_segments": 1000, "train.epochs": 100, "train.lr": 1e-5,
+                  "model.hidden": [128, 128], "ensemble.members": 50},
+    "t1-optimal": {"train.n_segments": 1000, "train.epochs": 100, "train.lr": 0.005,
+                   "model.hidden": [128, 128], "ensemble.members": 50},
+}
+INITIAL, OPTIMAL = "t1-initial", "t1-optimal"
+
+
+def _dvc(args: list[str], cwd: Path) -> str:
+    res = subprocess.run(["dvc", *args], cwd=cwd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"dvc {' '.join(args)} failed ({res.returncode}): "
+                           f"{(res.stderr or res.stdout).strip().splitlines()[-1:]}")
+    return res.stdout
+
+
+def set_args(overrides: dict[str, Any]) -> list[str]:
+    """``-S key=value`` arguments (YAML flow syntax for lists)."""
+    out = []
+    for key, value in overrides.items():
+        text = json.dumps(value) if isinstance(value, list) else str(value)
+        out += ["-S", f"{key}={text}"]
+    return out
+
+
+def queue(root: Path, configs: dict[str, dict[str, Any]], scale: dict[str, Any] | None = None
+          ) -> None:
+    """Queue one experiment per configuration (``scale`` adds overrides to all, e.g. tiny
+    settings for a test)."""
+    for name, overrides in configs.items():
+        _dvc(["exp", "run", "--queue", "-n", name, *set_args({**overrides, **(scale or {})})],
+             root)
+
+
+def run_queue(root: Path, jobs: int, poll_s: float = 5.0, timeout_s: float = 86400.0) -> None:
+    """Start ``jobs`` queue workers and wait until nothing is queued or running."""
+    _dvc(["queue", "start", "-j", str(jobs)], root)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = _dvc(["queue", "status"], root)
+        if not any(w in status for w in (" Queued", " Running")):
+            if " Failed" in status:
+                raise RuntimeError(f"some Table 1 experiments failed:\n{status}")
+            return
+        time.sleep(poll_s)
+    raise TimeoutError("Table 1 queue did not finish in time")
+
+
+def _walk(node: Any):
+    """Every (name, rev, data) experiment entry in ``dvc exp show --json`` output."""
+    if isinstance(node, dict):
+        if "rev" in node and isinstance(node.get("data"), dict):
+            yield node.get("name") or node["data"].get("name"), node["rev"], node["data"]
+        for value in node.values():
+            yield from _walk(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from _walk(value)
+
+
+def _get(data: dict, kind: str, file: str) -> dict:
+    return ((data.get(kind) or {}).get(file) or {}).get("data") or {}
+
+
+def collect_rows(root: Path, names: list[str]) -> tuple[list[dict], dict[str, str]]:
+    """Table rows and the git rev of each named experiment (the newest of a name)."""
+    shown = json.loads(_dvc(["exp", "show", "--json"], root))
+    found: dict[str, tuple[str, dict]] = {}
+    for name, rev, data in _walk(shown):
+        if name in names and (name not in found or (data.get("timestamp") or "") >
+                              (found[name][1].get("timestamp") or "")):
+            found[name] = (rev, data)
+    rows, revs = [], {}
+    for name in names:
+        if name not in found:
+            continue
+        rev, data = found[name]
+        p = _get(data, "params", "params.yaml")
+        pinn = _get(data, "metrics", "reports/metrics/train_pinn.json")
+        ev = _get(data, "metrics", "reports/metrics/evaluate.json")
+        test = (ev.get("test") or {}).get("models") or {}
+        rows.append({
+            "name": name, "n_segments": p.get("train", {}).get("n_segments"),
+            "n_train_pairs": pinn.get("n_pairs"), "epochs": p.get("train", {}).get("epochs"),
+            "lr": p.get("train", {}).get("lr"), "nodes": p.get("model", {}).get("hidden"),
+            "members": p.get("ensemble", {}).get("members"),
+            "lambda": p.get("physics", {}).get("lam"), "ITL": pinn.get("ITL"), "FTL": pinn.get("FTL"),
+            "test_mse_n": (test.get("pinn") or {}).get("point", {}).get("mse_n"),
+            "physics_free_test_mse_n": (test.get("physics_free") or {}).get("point", {}).get("mse_n"),
+            "wall_time_s": pinn.get("wall_time_s")})
+        revs[name] = rev
+    return rows, revs
+
+
+def loss_history(root: Path, rev: str) -> pd.DataFrame:
+    text = subprocess.run(["git", "show", f"{rev}:reports/plots/pinn_loss.csv"], cwd=root,
+                          capture_output=True, text=True, check=True).stdout
+    return pd.read_csv(_io.StringIO(text))
+
+
+def write(root: Path, rows: list[dict], revs: dict[str, str], reports: Path) -> None:
+    """table1.{md,csv,json} and Fig. 8a (initial) / 8b (optimal) loss curves."""
+    from uam_pinn.figures import loss_curves
+
+    frame = pd.DataFrame(rows)
+    io.write_text(reports / "tables" / "table1.csv", frame.to_csv(index=False))
+    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.table1 run`). ITL: "
+            "member-mean total loss before training; FTL: after the last epoch. The paper's "
+            "values are not available to this project; the losses would differ anyway (data, "
+            "normalisation, delta target, NLL).")
+    io.write_text(reports / "tables" / "table1.md",
+                  f"{note}\n\n{frame.to_markdown(index=False, floatfmt='.4g')}\n")
+    io.write_json(reports / "tables" / "table1.json", {"rows": rows})
+    for tag, name, what in (("a", INITIAL, "initial"), ("b", OPTIMAL, "optimised")):
+        if name in revs:
+            fig = loss_curves(loss_history(root, revs[name]),
+                              f"Fig. 8{tag}: PINN losses, {what} configuration ({name})")
+            io.save_figure(fig, reports / "figures" / f"fig08{tag}_{what}.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("command", choices=("run", "queue", "collect"))
+    ap.add_argument("--jobs", type=int, default=1, help="experiments run in parallel")
+    ap.add_argument("--repo", type=Path, default=Path("."))
+    ap.add_argument("--reports-dir", type=Path, default=Path("reports"))
+    ap.add_argument("--scale", type=json.loads, default=None,
+                    help='JSON overrides added to every configuration (e.g. tiny test sizes)')
+    args = ap.parse_args(argv)
+    try:
+        if args.command in ("run", "queue"):
+            queue(args.repo, CONFIGS, args.scale)
+        if args.command == "run":
+            run_queue(args.repo, args.jobs)
+        if args.command in ("run", "collect"):
+            rows, revs = collect_rows(args.repo, list(CONFIGS))
+            if not rows:
+                raise RuntimeError("no Table 1 experiments found (run `python -m "
+                                   "uam_pinn.table1 run` first)")
+            write(args.repo, rows, revs, args.repo / args.reports_dir)
+            print(f"wrote {args.reports_dir / 'tables' / 'table1.md'} ({len(rows)} configurations)")
+    except (RuntimeError, TimeoutError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
