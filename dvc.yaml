@@ -240,3 +240,23 @@ stages:
           cache: false
       - reports/plots/error_vs_horizon.csv:
           cache: false
+  register:
+    cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --out reports/metrics/register.json
+    deps:
+      - stages/register.py
+      - stages/_common.py
+      - models/pinn
+      - reports/metrics/evaluate.json
+      - data/processed/test.parquet
+      - src/uam_pinn/serving.py
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/vehicle.py
+      - src/uam_pinn/data
+      - src/uam_pinn/params.py
+      - src/uam_pinn/io.py
+    params:
+      - base
+    metrics:
+      - reports/metrics/register.json:
+          cache: false

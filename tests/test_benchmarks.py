@@ -12,7 +12,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("script,section", [("bench_simulator.py", "simulator"),
-                                            ("bench_ensemble.py", "ensemble")])
+                                            ("bench_ensemble.py", "ensemble"),
+                                            ("bench_serving.py", "serving")])
 def test_benchmark_tiny_run_writes_its_section(tmp_path: Path, script: str, section: str) -> None:
     out = tmp_path / "benchmarks.md"
     out.write_text("# Benchmarks\n\n<!-- other:start -->\nkept\n<!-- other:end -->\n")

@@ -341,13 +341,27 @@ def test_closure_follows_imports() -> None:
 
 
 TRACKING = f"src/{PKG}/tracking.py"
+PKG_INIT = f"src/{PKG}/__init__.py"
+
+
+def test_package_init_runs_no_package_code() -> None:
+    """The package __init__ (exempt below) only resolves ``load_ensemble`` lazily: it imports
+    nothing of the package when a stage imports any module."""
+    tree = _tree(REPO / PKG_INIT)
+    imports = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert all(isinstance(n, ast.Import) and [a.name for a in n.names] == ["importlib"]
+               for n in imports), ast.dump(tree)[:300]
+    import uam_pinn
+
+    assert callable(uam_pinn.load_ensemble)
 
 
 @pytest.mark.parametrize("stage_name", STAGE_NAMES)
 def test_imported_code_is_listed_in_deps(stage_name: str) -> None:
     """DESIGN: each stage's deps list the script and the src/ subpackages it imports
-    (transitively: code that runs can change the outputs). tracking.py is checked apart."""
-    missing = _missing_deps(stage_name) - {TRACKING}
+    (transitively: code that runs can change the outputs). tracking.py is checked apart;
+    the package __init__ runs no package code (checked above)."""
+    missing = _missing_deps(stage_name) - {TRACKING, PKG_INIT}
     assert not missing, f"dvc.yaml stage {stage_name}: imported but not in deps: {sorted(missing)}"
 
 
