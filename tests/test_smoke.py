@@ -200,6 +200,14 @@ def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) 
                     if k.startswith("dep_md5.")}
             assert tags == deps, f"stage {name}: dep_md5 tags != dvc.lock"
             assert run["params"], f"stage {name} logged no params"
+    # One pipeline execution: every stage run shares a pipeline_id and sits under one parent.
+    stage_runs = [r for r in runs if "dvc_stage" in r["tags"]]
+    assert len({r["tags"]["pipeline_id"] for r in stage_runs}) == 1
+    parents = {r["tags"]["mlflow.parentRunId"] for r in stage_runs}
+    assert len(parents) == 1
+    parent = next(r for r in _runs(db) if r["id"] in parents)
+    assert parent["tags"]["pipeline_parent"] == "true" and parent["name"].startswith("pipeline")
+    assert parent["tags"]["pipeline_id"] == stage_runs[0]["tags"]["pipeline_id"]
 
 
 def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> None:
@@ -220,6 +228,13 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
         for run in mine:
             assert run["status"] == "FINISHED"
             assert run["tags"].get("dvc_exp_name") == exp, run["tags"]
+    # The experiment is its own pipeline: a new pipeline_id and a parent named after it.
+    old_ids = {r["tags"].get("pipeline_id") for r in _runs(root / "mlflow.db") if r["id"] in before}
+    exp_runs = [r for r in new if "dvc_stage" in r["tags"]]
+    assert len({r["tags"]["pipeline_id"] for r in exp_runs}) == 1
+    assert exp_runs[0]["tags"]["pipeline_id"] not in old_ids
+    parent = next(r for r in new if r["id"] == exp_runs[0]["tags"]["mlflow.parentRunId"])
+    assert exp in parent["name"]
     sim = next(r for r in new if r["tags"].get("dvc_stage") == "simulate")
     assert sim["params"]["simulate.n_segments"] == "4"
     metrics = json.loads((root / "reports" / "metrics" / "simulate.json").read_text())

@@ -230,6 +230,12 @@ def _dep_tags(run) -> dict[str, str]:
             if k.startswith("dep_md5.")}
 
 
+def _stage_runs(client, exp_id: str) -> list:
+    """Stage runs only (each pipeline execution also has a parent run grouping them)."""
+    return [r for r in client.search_runs([exp_id])
+            if r.data.tags.get("pipeline_parent") != "true"]
+
+
 def test_dep_md5_tags_match_dvc_lock(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
                                      migrated_db: Path) -> None:
     repo = _make_git_repo(tmp_path / "repo")
@@ -261,7 +267,7 @@ def test_dep_md5_tags_match_dvc_lock(monkeypatch: pytest.MonkeyPatch, tmp_path: 
     dvc("repro")  # no dvc.lock yet: the tags can only come from hashing
     client = _client(repo)
     exp_id = ensure_experiment(repo)
-    (first,) = client.search_runs([exp_id])
+    (first,) = _stage_runs(client, exp_id)
     lock1 = _lock_md5s(repo, "prep")
     assert set(lock1) == {"prep.py", "data/in.csv", "data/raw"}
     assert lock1["data/raw"].endswith(".dir")
@@ -276,7 +282,7 @@ def test_dep_md5_tags_match_dvc_lock(monkeypatch: pytest.MonkeyPatch, tmp_path: 
     _git(repo, "commit", "-qm", "lock")
     (repo / "data" / "raw" / "sub" / "z.txt").write_text("z\n")  # untracked by git
     dvc("repro")
-    second = next(r for r in client.search_runs([exp_id]) if r.info.run_id != first.info.run_id)
+    second = next(r for r in _stage_runs(client, exp_id) if r.info.run_id != first.info.run_id)
     lock2 = _lock_md5s(repo, "prep")
     assert lock2["data/raw"] != lock1["data/raw"]
     assert _dep_tags(second) == lock2

@@ -485,6 +485,52 @@ def _probe_settings() -> Iterator[None]:
 
 _warned: set[str] = set()
 
+#: Set to group stage runs under one pipeline by hand (e.g. in CI); otherwise derived from the
+#: ``dvc repro`` / ``dvc exp run`` process that launched the stage.
+PIPELINE_ENV = "UAM_PIPELINE_ID"
+
+
+def pipeline_id() -> str:
+    """Identifier shared by the stage runs of one pipeline execution.
+
+    ``$UAM_PIPELINE_ID`` if set; else a hash of the pid and start time of the nearest ancestor
+    ``dvc`` process (one ``dvc repro``, one ``dvc exp run``, or one queued experiment's
+    executor); else (a stage run by hand) of this process.
+    """
+    if os.environ.get(PIPELINE_ENV):
+        return os.environ[PIPELINE_ENV]
+    import hashlib
+
+    import psutil
+
+    proc = psutil.Process()
+    chosen = proc
+    try:
+        for parent in proc.parents():
+            cmd = " ".join(parent.cmdline())
+            if re.search(r"(^|[/\s])dvc(\.exe)?\s", cmd + " ") and " " in cmd:
+                chosen = parent
+                break
+    except psutil.Error:
+        pass
+    key = f"{os.uname().nodename}:{chosen.pid}:{chosen.create_time():.3f}"
+    return hashlib.sha256(key.encode()).hexdigest()[:12]
+
+
+def _parent_run(client: MlflowClient, exp_id: str, pid: str, tags: Mapping[str, Any]) -> str:
+    """The pipeline's parent run (created by its first stage), so the UI groups the stages."""
+    found = _retry(lambda: client.search_runs(
+        [exp_id], filter_string=f"tags.pipeline_id = '{pid}' and tags.pipeline_parent = 'true'",
+        max_results=1))
+    if found:
+        return found[0].info.run_id
+    name = f"pipeline {tags.get('dvc_exp_name') or pid}"
+    keep = {k: str(v) for k, v in tags.items() if k in ("git_commit", "git_dirty",
+                                                         "dvc_exp_name", "dvc_exp_baseline_rev")}
+    run = _retry(lambda: client.create_run(exp_id, run_name=name, tags={
+        **keep, "pipeline_id": pid, "pipeline_parent": "true"}))
+    return run.info.run_id
+
 
 def check_tracking(uri: str | None = None) -> str:
     """Experiment id at ``uri``, or :class:`TrackingUnavailable` with a one-line reason."""
@@ -562,6 +608,12 @@ def stage_run(
         except Exception as exc:  # noqa: BLE001 - metadata must never fail the stage
             log.warning("tracking: dep_md5 tags skipped for %r: %s", dvc_stage, exc)
     all_tags.update(tags or {})
+    pid = pipeline_id()
+    all_tags["pipeline_id"] = pid
+    try:
+        all_tags["mlflow.parentRunId"] = _parent_run(client, exp_id, pid, all_tags)
+    except Exception as exc:  # noqa: BLE001 - grouping is metadata; never fail the stage
+        log.warning("tracking: no pipeline parent run: %s", exc)
 
     created = _retry(lambda: client.create_run(exp_id, tags=_default_tags(),
                                                   run_name=run_name or stage))
@@ -579,6 +631,9 @@ def stage_run(
     finally:
         try:
             _retry(lambda: client.set_terminated(run.run_id, status=status))
+            parent = all_tags.get("mlflow.parentRunId")
+            if parent:  # the parent spans its stages: its end time moves with the last one
+                _retry(lambda: client.set_terminated(parent, status=status))
         except Exception as exc:  # noqa: BLE001 - don't mask the stage's own outcome
             log.warning("tracking: could not end run %s as %s: %s", run.run_id, status, exc)
         print(f"MLflow run {run.run_id} ({run_name or stage}): {run.ui_url}", file=sys.stdout,
