@@ -411,7 +411,8 @@ def test_stage_end_to_end(processed: Path, isolated: Path) -> None:
         rows = (tmp / "reports" / "plots" / f"{name}_loss.csv").read_text().strip().splitlines()
         assert len(rows) == 1 + 3  # header + epoch 0 (before training) + 2 epochs
     with sqlite3.connect(tmp / "mlflow.db") as db:
-        runs = db.execute("SELECT name, status FROM runs").fetchall()
+        runs = db.execute("SELECT name, status FROM runs WHERE run_uuid NOT IN (SELECT run_uuid "
+                          "FROM tags WHERE key = 'pipeline_parent')").fetchall()
         tags = dict(db.execute("SELECT t.value, r.name FROM tags t JOIN runs r "
                                "ON t.run_uuid = r.run_uuid WHERE t.key = 'model'").fetchall())
     assert sorted(runs) == sorted((f"train_baselines/{n}", "FINISHED")

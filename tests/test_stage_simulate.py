@@ -332,7 +332,8 @@ def test_mlflow_run_logged(base: StageResult) -> None:
     client = MlflowClient(base.uri)
     exps = [e for e in client.search_experiments() if e.name != "Default"]
     assert len(exps) == 1
-    runs = client.search_runs([exps[0].experiment_id])
+    runs = [r for r in client.search_runs([exps[0].experiment_id])
+            if r.data.tags.get("pipeline_parent") != "true"]  # each pipeline also has a parent
     assert len(runs) == 1
     run = runs[0]
     assert run.info.run_name == "simulate"

@@ -4,8 +4,11 @@ Input: a DataFrame with the 12 states in physical units (columns ``schema.STATES
 rad/s, rad). Output per state ``<s>_mean``, ``<s>_sigma_epistemic``, ``<s>_sigma_aleatoric``
 and ``<s>_sigma_combined`` of the state ``horizon_steps`` x 5 ms later (Eqs. 11 and 14).
 The model folder (safetensors + config.json) travels as an artifact; normalisation is inside.
-Bad input (missing or extra columns, non-numeric, NaN/inf) raises ``MlflowException`` with
-INVALID_PARAMETER_VALUE, which the scoring server answers with HTTP 400 and the message.
+Bad input (missing columns, wrong row length, non-numeric, NaN/inf, no rows) raises
+``MlflowException`` with INVALID_PARAMETER_VALUE, which the scoring server answers with HTTP 400
+and the message. Columns the signature does not name are dropped by MLflow's schema
+enforcement before the model sees them (the server logs a warning); ``check_states`` refuses
+them when the model is called directly (``uam-pinn predict``, ``load_ensemble``).
 """
 
 from __future__ import annotations
