@@ -165,23 +165,16 @@ stages:
       - src/uam_pinn/rollout.py
       - src/uam_pinn/uncertainty.py
       - src/uam_pinn/figures.py
-      - src/uam_pinn/report.py
       - src/uam_pinn/models
       - src/uam_pinn/physics
       - src/uam_pinn/vehicle.py
       - src/uam_pinn/data
       - src/uam_pinn/params.py
       - src/uam_pinn/io.py
-      - reports/metrics/simulate.json
-      - reports/metrics/preprocess.json
-      - reports/metrics/train_pinn.json
-      - reports/metrics/train_baselines.json
     params:
       - base
       - evaluate
     outs:
-      - reports/REPORT.md:
-          cache: false
       - reports/tables/table3.md:
           cache: false
       - reports/tables/table3.csv:
@@ -259,4 +252,22 @@ stages:
       - base
     metrics:
       - reports/metrics/register.json:
+          cache: false
+  report:
+    cmd: python stages/report.py --reports-dir reports
+    deps:
+      - stages/report.py
+      - stages/_common.py
+      - src/uam_pinn/report.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/params.py
+      - src/uam_pinn/data/schema.py
+      - reports/metrics/simulate.json
+      - reports/metrics/preprocess.json
+      - reports/metrics/train_pinn.json
+      - reports/metrics/train_baselines.json
+      - reports/metrics/evaluate.json
+      - reports/tables/table1.json
+    outs:
+      - reports/REPORT.md:
           cache: false

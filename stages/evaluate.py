@@ -5,7 +5,7 @@
 
 Writes reports/metrics/evaluate.json, reports/tables/table3.md and the extra tables,
 reports/plots/{calibration,error_vs_horizon}.csv, Figs. 3-7, 9, 10 and the extra figures in
-reports/figures/, and regenerates reports/REPORT.md from all the metrics files.
+reports/figures/. The `report` stage then writes reports/REPORT.md from the metrics files.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import run_cli  # noqa: E402
 
-from uam_pinn import evaluation, report, tracking  # noqa: E402
+from uam_pinn import evaluation, tracking  # noqa: E402
 from uam_pinn.params import load_params  # noqa: E402
 
 
@@ -38,12 +38,9 @@ def main(argv: list[str] | None = None) -> int:
                             required=params.tracking.required) as run:
         results = evaluation.run(models, args.data_dir, args.out_dir, cfg)
         evaluation.save_metrics(results, args.out_dir / "metrics" / "evaluate.json")
-        path = report.write_report(args.out_dir)
         run.log_metrics(tracking.flatten_metrics(results))
         for sub in ("figures", "tables"):
             run.log_artifact(args.out_dir / sub)
-        run.log_artifact(path)
-    print(f"report: {path}")
     return 0
 
 

@@ -236,6 +236,9 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
             and n.attr in Params.model_fields}
     listed = {(e if isinstance(e, str) else next(iter(e))).split(".")[0]
               for e in stage.get("params", [])}
+    if not names:  # a stage without params (report): it must not claim any in dvc.yaml
+        assert not listed, f"{stage_name}: lists params {sorted(listed)} but never loads them"
+        return
     assert used, f"{stage_name}: no params section read?"
     used -= {"tracking"}
     assert used <= listed, f"{stage_name}: reads {sorted(used - listed)} not in dvc.yaml params"

@@ -273,3 +273,83 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
     assert set(CONFIGS) <= tagged, tagged
     assert all(r["status"] == "FINISHED" for r in new), [(r["name"], r["status"]) for r in new]
     assert "database is locked" not in res.stdout + res.stderr
+
+
+def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
+        smoke: dict[str, Any]) -> None:
+    """A real `mlflow server` on 127.0.0.1 over the smoke DB: via its REST API every stage run
+    exists with metrics, tags and (for the figure-writing stages) figure artifacts; the
+    registered model's latest version loads in a fresh process through the server and predicts
+    what the model folder predicts."""
+    import os
+    import signal
+    import socket
+    import sys
+    import time
+
+    import requests
+
+    _ok(smoke["repro"])
+    root, env = smoke["root"], smoke["env"]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mlflow_bin = str(Path(sys.executable).parent / "mlflow")
+    server = subprocess.Popen(
+        [mlflow_bin, "server", "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}",
+         "--host", "127.0.0.1", "--port", str(port), "--workers", "1"],
+        cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(120):
+            try:
+                if requests.get(f"{base}/health", timeout=2).status_code == 200:
+                    break
+            except requests.ConnectionError:
+                pass
+            time.sleep(0.5)
+        else:
+            pytest.fail("mlflow server did not start")
+        api = f"{base}/api/2.0/mlflow"
+        exp = requests.get(f"{api}/experiments/get-by-name",
+                           params={"experiment_name": "uam-pinn"}).json()["experiment"]
+        runs = requests.post(f"{api}/runs/search", json={
+            "experiment_ids": [exp["experiment_id"]], "max_results": 1000}).json()["runs"]
+        by_stage: dict[str, list] = {}
+        for run in runs:
+            tags = {t["key"]: t["value"] for t in run["data"].get("tags", [])}
+            if "dvc_stage" in tags and "dvc_exp_name" not in tags:
+                by_stage.setdefault(tags["dvc_stage"], []).append((run, tags))
+        assert set(by_stage) == set(smoke["dvc_yaml"]["stages"]), sorted(by_stage)
+        for stage, entries in by_stage.items():
+            for run, tags in entries:
+                assert run["info"]["status"] == "FINISHED"
+                assert run["data"].get("metrics"), f"{stage}: no metrics via REST"
+                assert "git_commit" in tags and "pipeline_id" in tags
+        for stage in ("simulate", "train_pinn", "evaluate"):
+            run_id = by_stage[stage][0][0]["info"]["run_id"]
+            listed = requests.get(f"{api}/artifacts/list", params={"run_id": run_id}).json()
+            paths = [f["path"] for f in listed.get("files", [])]
+            if stage == "evaluate":
+                figs = requests.get(f"{api}/artifacts/list", params={
+                    "run_id": run_id, "path": "figures"}).json().get("files", [])
+                paths += [f["path"] for f in figs]
+            assert any(p.endswith(".png") for p in paths), f"{stage}: artifacts {paths}"
+        # The registered model, loaded in a fresh process through the server.
+        probe = ("import sys, numpy as np, pandas as pd\n"
+                 "from uam_pinn import load_ensemble\n"
+                 "from uam_pinn.data.schema import STATES\n"
+                 "s = pd.read_parquet('data/processed/test.parquet', columns=list(STATES))"
+                 ".to_numpy()[:50]\n"
+                 "a = load_ensemble('models:/uam-pinn-ensemble/latest').predict(s)\n"
+                 "b = load_ensemble('models/pinn').predict(s)\n"
+                 "assert np.allclose(a.mean, b.mean, rtol=0, atol=1e-9), 'means differ'\n"
+                 "assert np.allclose(a.total_var, b.total_var, rtol=1e-9, atol=0), 'vars differ'\n"
+                 "print('ok', float(np.abs(a.mean).max()))\n")
+        res = _run([sys.executable, "-c", probe], root,
+                   {**env, "MLFLOW_TRACKING_URI": base}, timeout=300)
+        assert _ok(res).startswith("ok"), res.stdout
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        server.wait(timeout=30)

@@ -1,0 +1,31 @@
+"""DVC stage `report`: reports/REPORT.md from the metrics files alone.
+
+    python stages/report.py --reports-dir reports
+
+Reads reports/metrics/*.json and reports/tables/table1.json (written by
+`python -m uam_pinn.table1 collect`; `{"rows": []}` until the Table 1 experiments have run) and
+lists reports/figures/*.png; the same as `python -m uam_pinn.report --reports-dir reports`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import run_cli  # noqa: E402
+
+from uam_pinn import report  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--reports-dir", required=True, type=Path)
+    args = ap.parse_args(argv)
+    print(f"wrote {report.write_report(args.reports_dir)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))
