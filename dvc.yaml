@@ -271,3 +271,5 @@ stages:
     outs:
       - reports/REPORT.md:
           cache: false
+      - reports/tables/table2.md:
+          cache: false

@@ -16,14 +16,19 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import run_cli  # noqa: E402
 
-from uam_pinn import report  # noqa: E402
+from uam_pinn import report, tracking  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--reports-dir", required=True, type=Path)
     args = ap.parse_args(argv)
-    print(f"wrote {report.write_report(args.reports_dir)}")
+    with tracking.stage_run("report", {"reports_dir": str(args.reports_dir)}) as run:
+        path = report.write_report(args.reports_dir)
+        run.log_metrics(report.verdict_counts(report.load_metrics(args.reports_dir)))
+        run.log_artifact(path)
+        run.log_artifact(args.reports_dir / "tables" / "table2.md")
+    print(f"wrote {path}")
     return 0
 
 

@@ -34,8 +34,8 @@ LABELS = {"pinn": "PINN ensemble", "physics_free": "physics-free ensemble",
           "constant_velocity": "constant velocity"}
 SPLITS = {"test": "test split", "ood": "out-of-distribution split"}
 HOLDS, FAILS, UNMEASURED = "holds", "does not hold", "not measured"
-TABLE1_HINT = ("Table 1 sweep not run (it writes reports/tables/table1.json; "
-               "see reports/tables/table1.md)")
+TABLE1_HINT = ("Table 1 sweep not run (`python -m uam_pinn.table1 run` writes "
+               "reports/tables/table1.json and reports/tables/table1.md)")
 
 
 def fmt(x: Any) -> str:
@@ -382,6 +382,22 @@ def _read_json(path: Path) -> dict:
         raise ValueError(f"cannot read metrics file {path}: {err}") from None
 
 
+def load_metrics(reports_dir: Path) -> dict[str, dict]:
+    """Every ``metrics/*.json`` by file stem, and ``tables/table1.json`` as "table1"."""
+    reports_dir = Path(reports_dir)
+    metrics = {p.stem: _read_json(p) for p in sorted((reports_dir / "metrics").glob("*.json"))}
+    table1 = reports_dir / "tables" / "table1.json"
+    if table1.is_file():
+        metrics["table1"] = _read_json(table1)
+    return metrics
+
+
+def verdict_counts(metrics: dict[str, dict]) -> dict[str, int]:
+    """How many of the paper's claims hold, do not hold, or are not measured."""
+    verdicts = [c.evaluate(metrics)[1] for c in CLAIMS]
+    return {f"claims_{v.replace(' ', '_')}": verdicts.count(v) for v in (HOLDS, FAILS, UNMEASURED)}
+
+
 def write_report(reports_dir: Path) -> Path:
     """Render ``reports_dir/REPORT.md`` from its metrics, Table 1 results and figures.
 
@@ -390,14 +406,14 @@ def write_report(reports_dir: Path) -> Path:
             ``figures/*.png``.
 
     Returns:
-        The path written.
+        The path written (``tables/table2.md`` is written beside it).
     """
     reports_dir = Path(reports_dir)
-    metrics = {p.stem: _read_json(p) for p in sorted((reports_dir / "metrics").glob("*.json"))}
-    table1 = reports_dir / "tables" / "table1.json"
-    if table1.is_file():
-        metrics["table1"] = _read_json(table1)
+    metrics = load_metrics(reports_dir)
     figures = sorted(p.name for p in (reports_dir / "figures").glob("*.png"))
+    io.write_text(reports_dir / "tables" / "table2.md",
+                  "# Table 2: optimal configuration, ours beside the paper's\n\n"
+                  + "\n".join(_table2(metrics)) + "\n")
     dest = reports_dir / "REPORT.md"
     io.write_text(dest, render(metrics, figures))
     return dest
