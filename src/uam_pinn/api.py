@@ -25,4 +25,7 @@ def load_ensemble(path_or_uri: str | Path) -> "Predictor":
         raise ValueError(f"{uri}: neither a model folder nor an MLflow URI (models:/..., runs:/...)")
     import mlflow.pyfunc
 
+    from uam_pinn.tracking import tracking_uri
+
+    mlflow.set_tracking_uri(tracking_uri())  # $MLFLOW_TRACKING_URI, else the repo's mlflow.db
     return mlflow.pyfunc.load_model(uri).unwrap_python_model().model
