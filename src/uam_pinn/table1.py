@@ -102,9 +102,12 @@ def _get(data: dict, kind: str, file: str) -> dict:
 
 def collect_rows(root: Path, names: list[str]) -> tuple[list[dict], dict[str, str]]:
     """Table rows and the git rev of each named experiment (the newest of a name)."""
-    shown = json.loads(_dvc(["exp", "show", "--json"], root))
+    # --all-commits: the experiments stay visible after later commits on their baseline branch
+    shown = json.loads(_dvc(["exp", "show", "--json", "--all-commits"], root))
     found: dict[str, tuple[str, dict]] = {}
     for name, rev, data in _walk(shown):
+        if not _get(data, "metrics", "reports/metrics/train_pinn.json"):
+            continue  # queued, running or failed: no results yet
         if name in names and (name not in found or (data.get("timestamp") or "") >
                               (found[name][1].get("timestamp") or "")):
             found[name] = (rev, data)
