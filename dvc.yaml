@@ -29,6 +29,7 @@ stages:
     deps:
       - stages/simulate.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - src/uam_pinn/sim
       - src/uam_pinn/physics
       - src/uam_pinn/vehicle.py
@@ -60,6 +61,7 @@ stages:
     deps:
       - stages/preprocess.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - data/raw/segments.parquet
       - data/raw/ood.parquet
       - src/uam_pinn/data
@@ -91,6 +93,7 @@ stages:
     deps:
       - stages/train_pinn.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - data/processed/train.parquet
       - data/processed/scaler.json
       - src/uam_pinn/models/ensemble.py
@@ -125,6 +128,7 @@ stages:
     deps:
       - stages/train_baselines.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - data/processed/train.parquet
       - data/processed/scaler.json
       - src/uam_pinn/models
@@ -155,6 +159,7 @@ stages:
     deps:
       - stages/evaluate.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - data/processed/test.parquet
       - data/processed/ood.parquet
       - data/processed/scaler.json
@@ -238,10 +243,12 @@ stages:
     deps:
       - stages/register.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - models/pinn
       - reports/metrics/evaluate.json
       - data/processed/test.parquet
       - src/uam_pinn/serving.py
+      - src/uam_pinn/pyfunc_model.py
       - src/uam_pinn/models
       - src/uam_pinn/physics
       - src/uam_pinn/vehicle.py
@@ -258,6 +265,7 @@ stages:
     deps:
       - stages/report.py
       - stages/_common.py
+      - src/uam_pinn/ray_tasks.py
       - src/uam_pinn/report.py
       - src/uam_pinn/io.py
       - src/uam_pinn/params.py

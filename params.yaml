@@ -32,6 +32,9 @@ simulate:
     magnitude_sigma: 8.0            # size in units of the segment's std of that state
   chunk_size: 250                   # runs integrated together per process (~1 GB each; 500 is ~15% faster but peaks at 4.5 GB)
   workers: 2                        # processes (this machine has 2 cores)
+  executor: local          # local (worker processes) | ray (Ray tasks; pip install -e '.[ray]')
+  ray_address: null        # null: a local Ray for the stage; auto | ray://HOST:10001
+  ray_cpus_per_chunk: 1.0  # CPUs Ray reserves per chunk
 
 preprocess:
   filter:
@@ -68,6 +71,10 @@ ensemble:
   shards: 2                 # members are split into shards (one vectorised network each)
   workers: 1                # shard processes in parallel (1 = one shard after another using all cores)
   bootstrap: false          # each member on its own bootstrap resample of training segments
+  executor: local           # local (processes, `workers`) | ray (Ray tasks; pip install -e '.[ray]')
+  ray_address: null         # null: a local Ray for the stage; auto | ray://HOST:10001
+  ray_cpus_per_shard: 1.0   # CPUs per shard task (also its torch threads unless train.threads)
+  ray_gpus_per_shard: 0.0   # GPUs per shard task (with train.device auto/cuda)
 
 train:                      # paper Table 2
   epochs: 100

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_simulator import update_section  # noqa: E402
+from common import update_section  # noqa: E402
 
 from uam_pinn.models.ensemble import BatchedMLP, GaussianHead  # noqa: E402
 from uam_pinn.models.pinn import Normalisation, PairBatch, StatePredictor, Target, loss_terms  # noqa: E402

@@ -30,7 +30,7 @@ import numpy as np
 import requests
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_simulator import update_section  # noqa: E402
+from common import update_section  # noqa: E402
 
 from uam_pinn import serving  # noqa: E402
 from uam_pinn.data.schema import STATES  # noqa: E402
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{dt_.datetime.now().isoformat(timespec='seconds')}, {platform.machine()}, "
         f"{os.cpu_count()} CPUs, `mlflow models serve --env-manager local`, loopback HTTP, "
         f"{r['members']}-member ensemble" + (" (tiny untrained model)" if args.tiny else
-                                             f" from {args.model.relative_to(ROOT) if args.model.is_relative_to(ROOT) else args.model}"),
+                                             f" from {args.model.resolve().relative_to(ROOT) if args.model.resolve().is_relative_to(ROOT) else 'a model folder outside the repository'}"),
         "", "| measurement | value |", "|---|---|",
         f"| single-state request, p50 / p99 over {n_single} (target p99 < 20 ms) | "
         f"{r['p50']:.2f} / {r['p99']:.2f} ms |",

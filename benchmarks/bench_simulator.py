@@ -17,16 +17,17 @@ import argparse
 import datetime as dt_
 import os
 import platform
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import psutil
 from scipy.integrate import solve_ivp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import measure, update_section  # noqa: E402
 
 from uam_pinn.sim.controller import CascadeController, ControllerGains, ReferenceSample
 from uam_pinn.sim.reference import build_reference, plan_run
@@ -95,35 +96,9 @@ def bench_stage() -> tuple[float, float]:
     """Wall time (s) and peak summed RSS (GiB) of the default simulate stage."""
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp}/mlflow.db")
-        cmd = [sys.executable, str(ROOT / "stages/simulate.py"), "--params",
-               str(ROOT / "params.yaml"), "--out-dir", f"{tmp}/raw", "--reports-dir", f"{tmp}/rep"]
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        peak = 0.0
-        root = psutil.Process(proc.pid)
-        while proc.poll() is None:
-            try:
-                procs = [root] + root.children(recursive=True)
-                peak = max(peak, sum(p.memory_info().rss for p in procs if p.is_running()))
-            except psutil.Error:
-                pass
-            time.sleep(0.2)
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            raise RuntimeError(f"simulate stage failed with exit code {proc.returncode}")
-    return wall, peak / 2**30
-
-
-def update_section(path: Path, name: str, body: str) -> None:
-    """Replace the ``name`` section (between HTML comment markers) of the benchmark file."""
-    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
-    text = path.read_text() if path.exists() else "# Benchmarks\n\nRecorded by `benchmarks/`.\n"
-    block = f"{start}\n{body.rstrip()}\n{end}"
-    if start in text:
-        text = text[:text.index(start)] + block + text[text.index(end) + len(end):]
-    else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    path.write_text(text)
+        return measure([sys.executable, str(ROOT / "stages/simulate.py"), "--params",
+                        str(ROOT / "params.yaml"), "--out-dir", f"{tmp}/raw", "--reports-dir",
+                        f"{tmp}/rep"], Path(tmp), env)
 
 
 def main(argv: list[str] | None = None) -> int:

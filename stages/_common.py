@@ -7,13 +7,36 @@ from typing import Callable
 
 from uam_pinn.io import OutputError
 from uam_pinn.params import ParamsError
+from uam_pinn.ray_tasks import RayUnavailable
 from uam_pinn.tracking import TrackingUnavailable
 
 
+def _one_line(err: BaseException) -> str:
+    """The error as one line; an ``OSError`` from the system names its path first."""
+    if isinstance(err, OSError) and not isinstance(err, OutputError) and err.filename is not None:
+        where = f"{err.filename} -> {err.filename2}" if err.filename2 is not None else err.filename
+        text = f"{where}: {err.strerror or err}"
+    else:
+        text = str(err) or type(err).__name__
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _close_progress_bars() -> None:
+    """Close the progress bars a failed stage left open, so its error starts a line of its own."""
+    tqdm = getattr(sys.modules.get("tqdm"), "tqdm", None)
+    for bar in list(getattr(tqdm, "_instances", None) or ()):
+        bar.close()
+
+
 def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
-    """Run a stage's ``main``; known user errors print one line on stderr and exit 2."""
+    """Run a stage's ``main``; known user errors print one line on stderr and exit 2.
+
+    Any ``OSError`` (permission denied, disk full, a file where a folder should be, on an input
+    or an output path) is one of them: the line names the path and the system's reason.
+    """
     try:
         return main(argv)
-    except (ParamsError, OutputError, ValueError, FileNotFoundError, TrackingUnavailable) as err:
-        print(f"error: {err}", file=sys.stderr)
+    except (ParamsError, OSError, ValueError, TrackingUnavailable, RayUnavailable) as err:
+        _close_progress_bars()
+        print(f"error: {_one_line(err)}", file=sys.stderr)
         return 2

@@ -11,7 +11,6 @@ them all with ``uam_pinn.models.predictor.load_predictor``. One MLflow run per m
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -22,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import run_cli  # noqa: E402
 
 from uam_pinn import io, tracking  # noqa: E402
-from uam_pinn.data.validate import open_segments  # noqa: E402
-from uam_pinn.models import fit, gmr, naive  # noqa: E402
+from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments  # noqa: E402
+from uam_pinn.models import fit, gmr, naive, store  # noqa: E402
 from uam_pinn.models.training import make_pairs, normalisation_from  # noqa: E402
 from uam_pinn.params import Params, load_params  # noqa: E402
 
@@ -33,11 +32,13 @@ SECTIONS = ("base", "model", "physics", "ensemble", "train", "baselines")
 def train_gmr(params: Params, data_dir: Path, out: Path) -> dict:
     """Fit the GMR on (a seeded subset of) the PINN's training pairs and save it."""
     open_segments(data_dir / "train.parquet", fit.COLUMNS)
-    df = pd.read_parquet(data_dir / "train.parquet", columns=list(fit.COLUMNS))
+    train_path = data_dir / "train.parquet"
+    df = pd.read_parquet(train_path, columns=list(fit.COLUMNS))
+    check_finite(df, train_path, fit.COLUMNS[1:])
+    scaler = load_scaler_json(data_dir / "scaler.json", df, train_path)
     spec = fit.pinn_spec(params)
     pairs = make_pairs(df, spec.model.horizon_steps, spec.stride, spec.n_segments)
-    norm = normalisation_from(json.loads((data_dir / "scaler.json").read_text()), pairs,
-                              spec.residual_scale)
+    norm = normalisation_from(scaler, pairs, spec.residual_scale)
     s_t, s_next = pairs.s_t.double().numpy(), pairs.s_next.double().numpy()
     centre, half = norm.centre.double().numpy(), norm.half_range.double().numpy()
     if spec.model.target == "delta":
@@ -52,6 +53,7 @@ def train_gmr(params: Params, data_dir: Path, out: Path) -> dict:
     weights, means, covs, info = gmr.fit_gmr((s_t[pick] - centre) / half, y[pick],
                                              g.n_components, g.covariance_type, g.max_iter,
                                              g.reg_covar, params.base.seed)
+    info["scaler_sha256"] = store.sha256_file(data_dir / "scaler.json")
     model = gmr.GmrPredictor(weights, means, covs, centre, half, out_scale, spec.model.target,
                              spec.model.horizon_steps, info)
     model.save(out)

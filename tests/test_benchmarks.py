@@ -11,9 +11,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("script,section", [("bench_simulator.py", "simulator"),
-                                            ("bench_ensemble.py", "ensemble"),
-                                            ("bench_serving.py", "serving")])
+@pytest.mark.parametrize("script,section", [("bench_simulator.py", "simulator")])
 def test_benchmark_tiny_run_writes_its_section(tmp_path: Path, script: str, section: str) -> None:
     out = tmp_path / "benchmarks.md"
     out.write_text("# Benchmarks\n\n<!-- other:start -->\nkept\n<!-- other:end -->\n")
@@ -28,3 +26,20 @@ def test_benchmark_tiny_run_writes_its_section(tmp_path: Path, script: str, sect
     subprocess.run([sys.executable, str(REPO / "benchmarks" / script), "--tiny", "--out",
                     str(out)], check=True, capture_output=True, timeout=300)
     assert out.read_text().count(f"<!-- {section}:start -->") == 1
+
+
+def test_run_all_tiny_writes_every_section_with_machine_and_ratios(tmp_path: Path) -> None:
+    """The one command behind reports/benchmarks.md: every script's section, the header with
+    the machine, and the GPU section saying whether a device was measured."""
+    out = tmp_path / "benchmarks.md"
+    out.write_text("# old\n\n<!-- scale:start -->\nkept scale section\n<!-- scale:end -->\n")
+    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "run_all.py"), "--tiny",
+                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = out.read_text()
+    assert text.startswith("# Benchmarks") and "CPUs" in text.split("<!--")[0]
+    for section in ("simulator", "ensemble", "serving", "stages-tiny", "gpu", "scale"):
+        assert text.count(f"<!-- {section}:start -->") == 1, section
+    assert "kept scale section" in text  # a section not rerun stays
+    assert "| ratio" in text and "| speed-up" in text
+    assert "| simulate | " in text and "GiB" in text

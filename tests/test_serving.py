@@ -292,6 +292,19 @@ def test_load_ensemble_from_registry_matches_folder(served, monkeypatch) -> None
         load_ensemble("no/such/path")
 
 
+def test_registered_model_artifact_holds_code_not_a_pickle(served, tmp_path) -> None:
+    """Logged from code: the artifact carries uam_pinn/pyfunc_model.py, no pickled object."""
+    import mlflow.artifacts
+
+    local = Path(mlflow.artifacts.download_artifacts(
+        f"models:/{serving.REGISTERED_NAME}@{serving.CHAMPION}", dst_path=str(tmp_path),
+        tracking_uri=served["uri"]))
+    files = [p.relative_to(local).as_posix() for p in local.rglob("*") if p.is_file()]
+    assert any(f.endswith("pyfunc_model.py") for f in files), files
+    assert not [f for f in files if f.endswith((".pkl", ".pickle", ".cloudpickle"))], files
+    assert "python_model.pkl" not in (local / "MLmodel").read_text()
+
+
 # ---------------------------------------------------------------------------------- CLI
 
 def run_cli(served, subprocess_env, *args: str) -> subprocess.CompletedProcess:

@@ -13,7 +13,8 @@ def load_ensemble(path_or_uri: str | Path) -> "Predictor":
     """A trained model from a folder (``models/pinn``) or an MLflow URI
     (``models:/uam-pinn-ensemble@champion``, ``runs:/<id>/model``).
 
-    Returns a ``Predictor``: ``.predict(states)`` on (N, 12) physical states gives the mean and
+    An MLflow URI resolves against ``$MLFLOW_TRACKING_URI``, else the repository's
+    ``mlflow.db``. Returns a ``Predictor``: ``.predict(states)`` on (N, 12) physical states gives the mean and
     the epistemic / aleatoric / combined variances of the state one horizon later.
     """
     from uam_pinn.models.predictor import load_predictor
@@ -23,9 +24,22 @@ def load_ensemble(path_or_uri: str | Path) -> "Predictor":
     uri = str(path_or_uri)
     if ":/" not in uri:
         raise ValueError(f"{uri}: neither a model folder nor an MLflow URI (models:/..., runs:/...)")
-    import mlflow.pyfunc
+    import tempfile
+
+    import mlflow.artifacts
+    import yaml
 
     from uam_pinn.tracking import tracking_uri
 
-    mlflow.set_tracking_uri(tracking_uri())  # $MLFLOW_TRACKING_URI, else the repo's mlflow.db
-    return mlflow.pyfunc.load_model(uri).unwrap_python_model().model
+    with tempfile.TemporaryDirectory(prefix="uam-pinn-model-") as tmp:
+        # The model folder artifact (safetensors + JSON) is read directly: nothing from the
+        # registry is unpickled or executed.
+        local = Path(mlflow.artifacts.download_artifacts(uri, dst_path=tmp,
+                                                         tracking_uri=tracking_uri()))
+        try:
+            flavor = yaml.safe_load((local / "MLmodel").read_text())["flavors"]["python_function"]
+            folder = local / flavor["artifacts"]["model_dir"]["path"]
+        except (OSError, KeyError, TypeError, yaml.YAMLError):
+            raise ValueError(f"{uri}: not a uam-pinn ensemble model (no model_dir artifact in "
+                             "its MLmodel)") from None
+        return load_predictor(folder)

@@ -47,8 +47,19 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
     from uam_pinn.rollout import rollout
     from uam_pinn.serving import check_states, prediction_frame
 
-    states = check_states(_read(input_path))
-    model = load_ensemble(model_ref)
+    try:
+        states = check_states(_read(input_path))
+    except ValueError as err:  # name the file the user gave, whatever the check found
+        raise ValueError(err if str(input_path) in str(err) else f"{input_path}: {err}") from None
+    try:
+        model = load_ensemble(model_ref)
+    except Exception as err:  # noqa: BLE001 - MLflow's own errors (unknown model, alias, run)
+        if not type(err).__module__.startswith("mlflow"):
+            raise
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise ValueError(f"{model_ref}: cannot load the model from MLflow ({first}); give a "
+                         "model folder or an existing models:/NAME@ALIAS or runs:/ID/model URI"
+                         ) from None
     if rollout_s is None:
         _write(prediction_frame(model.predict(states)), output_path)
         return len(states)

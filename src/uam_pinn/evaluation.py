@@ -15,7 +15,7 @@ import pandas as pd
 
 from uam_pinn import evaluate, figures, io, rollout
 from uam_pinn.data.scaler import MinMaxScaler
-from uam_pinn.data.schema import STATE_DOTS, STATES
+from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
 from uam_pinn.data.validate import check_finite, open_segments
 from uam_pinn.models.predictor import Predictor, load_predictor
 from uam_pinn.models.store import sha256_file
@@ -50,18 +50,69 @@ def load_models(models_dir: Path, scaler_path: Path) -> dict[str, Predictor]:
             raise ValueError(f"{folder}: trained with another scaler.json (sha256 "
                              f"{trained_with[:12]}..., data has {scaler_sha[:12]}...); retrain or "
                              "evaluate on the data it was trained on")
+        if hasattr(model, "centre") and hasattr(model, "half_range"):  # GMR: no hash stored,
+            _check_scaled_by(folder, model, scaler_path)  # its scaler arrays are compared
         models[name] = model
     horizons = {m.horizon_steps for m in models.values()}
     if len(horizons) > 1:
-        raise ValueError(f"models have different horizons {sorted(horizons)}: retrain them with "
-                         "one model.horizon_steps")
+        each = ", ".join(f"{folders[n]} {m.horizon_steps}" for n, m in models.items())
+        raise ValueError(f"models have different horizons (model.horizon_steps: {each}); "
+                         "retrain them with one model.horizon_steps")
+    for name in ("physics_free", "standard_nn"):
+        _check_same_training(folders["pinn"], models["pinn"], folders[name], models[name])
     return models
 
 
+def _check_scaled_by(folder: Path, model: Predictor, scaler_path: Path) -> None:
+    """Refuse a model whose own min-max scaler is not the one in ``scaler_path``."""
+    scaler = MinMaxScaler.load(scaler_path)
+    try:
+        cols = [scaler.columns.index(s) for s in STATES]
+    except ValueError:
+        raise ValueError(f"{scaler_path}: must hold the columns {', '.join(STATES)}") from None
+    centre, half = scaler.centre[cols], scaler.half_range[cols]
+    tol = 1e-5 * (half + np.abs(centre))  # the model keeps them as float32 (eps 6e-8)
+    for ours, theirs in ((centre, model.centre), (half, model.half_range)):
+        if np.shape(theirs) != ours.shape or np.any(np.abs(theirs - ours) > tol):
+            raise ValueError(f"{folder}: trained with another scaler.json (its min-max "
+                             f"statistics differ from {scaler_path}); retrain or evaluate on the "
+                             "data it was trained on")
+
+
+#: What the PINN and its network baselines must share for the comparison to be fair
+#: (fit.pinn_spec / physics_free_spec / standard_nn_spec): params key -> path in config.json.
+SHARED_TRAINING = {"model.hidden": ("model", "hidden"), "model.activation": ("model", "activation"),
+                   "model.target": ("model", "target"), "train.epochs": ("train", "epochs"),
+                   "train.lr": ("train", "lr"), "train.batch_size": ("train", "batch_size"),
+                   "train.stride": ("stride",), "train.n_segments": ("n_segments",),
+                   "base.seed": ("train", "seed"), "base.dt_s": ("train", "dt_s")}
+
+
+def _config_value(config: dict, path: tuple[str, ...]) -> object:
+    node: object = config
+    for part in path:
+        node = node.get(part) if isinstance(node, dict) else None
+    return node
+
+
+def _check_same_training(ref_dir: Path, ref: Predictor, folder: Path, model: Predictor) -> None:
+    """Refuse a network baseline trained with other model/train params than the PINN."""
+    ref_cfg, cfg = getattr(ref, "config", {}), getattr(model, "config", {})
+    for key, path in SHARED_TRAINING.items():
+        ours, theirs = _config_value(ref_cfg, path), _config_value(cfg, path)
+        if ours != theirs:
+            raise ValueError(f"{folder}: trained with {key} = {theirs!r}, {ref_dir} with "
+                             f"{ours!r}; every network must be trained with the same params "
+                             "(rerun train_pinn and train_baselines)")
+
+
 def read_split(path: Path) -> pd.DataFrame:
+    """A test/OOD split with the columns evaluation reads; every number in them finite."""
     pf = open_segments(path, evaluate.EVAL_COLUMNS)
     table = pf.read(columns=list(evaluate.EVAL_COLUMNS))
-    check_finite(table, path)
+    # States, derivatives and forces all enter the metrics (the physics residual uses the
+    # last two): a NaN in any of them would turn a model's scores into NaN without a word.
+    check_finite(table, path, STATES + STATE_DOTS + FORCES_MOMENTS)
     return table.to_pandas()
 
 
@@ -79,6 +130,14 @@ def _median_index(values: np.ndarray) -> int:
 
 def run(models: dict[str, Predictor], data_dir: Path, out: Path, cfg: EvalSettings) -> dict:
     """Evaluate every model on each split; write tables, plot data and figures under ``out``."""
+    # Every input is checked before the first model is evaluated (and long before any output).
+    for name, model in models.items():
+        trained_dt = _config_value(getattr(model, "config", {}), ("train", "dt_s"))
+        trained_dt = getattr(model, "dt_s", trained_dt)  # constant velocity keeps its own
+        if trained_dt is not None and not np.isclose(trained_dt, cfg.dt_s, rtol=1e-9, atol=0.0):
+            raise ValueError(f"base.dt_s = {cfg.dt_s!r}: {name} was trained with base.dt_s = "
+                             f"{trained_dt!r}; evaluate with the dt_s of its training data")
+    frames = {split: read_split(data_dir / f"{split}.parquet") for split in SPLITS}
     scaler = MinMaxScaler.load(data_dir / "scaler.json")
     half = scaler.half_range[[scaler.columns.index(s) for s in STATES]]
     deriv_std = np.array([scaler.extra["derivative_std"][d] for d in STATE_DOTS])
@@ -97,7 +156,7 @@ def run(models: dict[str, Predictor], data_dir: Path, out: Path, cfg: EvalSettin
                                 "rollout_horizons_s": cfg.horizons_s}}
     keep = {}
     for split in SPLITS:
-        df = read_split(data_dir / f"{split}.parquet")
+        df = frames[split]
         pairs = evaluate.eval_pairs(df, horizon, cfg.stride)
         s0, truth, ids, regimes = rollout.segment_starts_and_truth(df, cfg.rollout_segments)
         n_steps = (truth.shape[1] - 1) // horizon

@@ -19,6 +19,16 @@ class OutputError(OSError):
     """An output path that cannot be written (permission, disk full, ...)."""
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of a finished output: what ``open(path, "w")`` gives (``mkstemp`` alone makes 0600).
+_FILE_MODE = 0o666 & ~_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(dest: str | Path, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path next to ``dest``; move it onto ``dest`` if the block succeeds."""
@@ -26,7 +36,10 @@ def atomic_path(dest: str | Path, suffix: str = "") -> Iterator[Path]:
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=suffix + ".tmp", dir=dest.parent)
-        os.close(fd)
+        try:
+            os.fchmod(fd, _FILE_MODE)
+        finally:
+            os.close(fd)
     except OSError as err:
         raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
     tmp_path = Path(tmp)
@@ -44,7 +57,7 @@ def atomic_path(dest: str | Path, suffix: str = "") -> Iterator[Path]:
 def write_text(dest: str | Path, text: str) -> None:
     """Write a text file atomically."""
     with atomic_path(dest) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
 
 
 def write_json(dest: str | Path, obj: Any) -> None:

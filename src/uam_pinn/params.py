@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from collections.abc import Hashable
 from typing import Annotated, Any, Literal
 
 import yaml
@@ -40,6 +41,14 @@ NonNegFloat = Annotated[float, Field(ge=0)]
 # [low, high]; a list because YAML has no tuples and strict mode would refuse the cast.
 Range = Annotated[list[NonNegFloat], Field(min_length=2, max_length=2)]
 PositiveRange = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
+
+
+#: Where chunks/shards run: worker processes on this machine, or Ray tasks (``pip install -e
+#: '.[ray]'``).
+Executor = Literal["local", "ray"]
+#: Ray cluster to join: null starts a local Ray instance for the stage (stopped after it),
+#: "auto" joins the cluster this machine is a node of, "ray://HOST:10001" connects a Ray Client.
+RayAddress = Annotated[str | None, Field(min_length=1, pattern=r"^(auto|local|ray://\S+|[\w.-]+:\d+)$")]
 
 
 def _check_range(name: str, r: list[float]) -> None:
@@ -164,6 +173,9 @@ class SimulateParams(_Section):
     glitches: GlitchParams = GlitchParams()
     chunk_size: Annotated[int, Field(ge=1, le=5000)] = 250
     workers: Annotated[int, Field(ge=1, le=64)] = 2
+    executor: Executor = "local"
+    ray_address: RayAddress = None
+    ray_cpus_per_chunk: Annotated[float, Field(gt=0.0, le=256.0)] = 1.0
 
     @model_validator(mode="after")
     def _consistent(self) -> "SimulateParams":
@@ -250,6 +262,10 @@ class EnsembleParams(_Section):
     shards: Annotated[int, Field(ge=1, le=1000)] = 2
     workers: Annotated[int, Field(ge=1, le=64)] = 1
     bootstrap: bool = False
+    executor: Executor = "local"
+    ray_address: RayAddress = None
+    ray_cpus_per_shard: Annotated[float, Field(gt=0.0, le=256.0)] = 1.0
+    ray_gpus_per_shard: Annotated[float, Field(ge=0.0, le=16.0)] = 0.0
 
     @model_validator(mode="after")
     def _divisible(self) -> "EnsembleParams":
@@ -338,6 +354,17 @@ class Params(_Section):
             raise FieldError("model.horizon_steps", self.model.horizon_steps,
                              f"must be shorter than a segment ({window} samples = "
                              "simulate.segment_duration_s / base.dt_s + 1)")
+        # evaluate skips a horizon that is under one model step or past a segment's end (as
+        # rollout.horizon_metrics does); with none left its tables and figures would be empty.
+        step = self.model.horizon_steps
+        fits = [h for h in self.evaluate.rollout_horizons_s
+                if 1 <= round(h / (step * dt)) and round(h / (step * dt)) * step < window]
+        if not fits:
+            raise FieldError("evaluate.rollout_horizons_s", self.evaluate.rollout_horizons_s,
+                             f"at least one must lie between one model step ({step * dt:g} s = "
+                             "model.horizon_steps x base.dt_s) and a segment "
+                             f"({self.simulate.segment_duration_s:g} s = "
+                             "simulate.segment_duration_s)")
         return self
 
 
@@ -352,7 +379,7 @@ def _format_error(err: ValidationError, source: str) -> str:
             model = field.annotation if field is not None else None
         allowed = sorted(model.model_fields) if isinstance(model, type) and issubclass(
             model, BaseModel) else []
-        return f"{source}: unknown key '{loc}'; allowed keys here: {', '.join(allowed)}"
+        return f"{source}: unknown key {loc!r}; allowed keys here: {', '.join(allowed)}"
     cause = first.get("ctx", {}).get("error")
     if isinstance(cause, FieldError):
         key = ".".join(part for part in (loc, cause.field) if part) or "(top level)"
@@ -390,6 +417,10 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         seen = set()
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
+            if not isinstance(key, Hashable):  # a YAML complex key (`? [1, 2]`)
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"a key must be a plain name, not {type(key).__name__}",
+                    key_node.start_mark)
             if key in seen:
                 raise yaml.constructor.ConstructorError(
                     None, None, f"duplicate key {key!r}", key_node.start_mark)

@@ -4,6 +4,8 @@ Input: a DataFrame with the 12 states in physical units (columns ``schema.STATES
 rad/s, rad). Output per state ``<s>_mean``, ``<s>_sigma_epistemic``, ``<s>_sigma_aleatoric``
 and ``<s>_sigma_combined`` of the state ``horizon_steps`` x 5 ms later (Eqs. 11 and 14).
 The model folder (safetensors + config.json) travels as an artifact; normalisation is inside.
+The model's code is ``uam_pinn.pyfunc_model``, logged from code: loading runs that file, never
+unpickles an object.
 Bad input (missing columns, wrong row length, non-numeric, NaN/inf, no rows) raises
 ``MlflowException`` with INVALID_PARAMETER_VALUE, which the scoring server answers with HTTP 400
 and the message. Columns the signature does not name are dropped by MLflow's schema
@@ -25,6 +27,8 @@ REGISTERED_NAME = "uam-pinn-ensemble"
 CHAMPION = "champion"
 #: Test metric that decides the champion (lower is better), from evaluate.json.
 DECIDING_METRIC = "test.models.pinn.uncertainty.combined.nll_n"
+#: The pyfunc model's code, logged "from code" so the artifact holds no pickle.
+MODEL_CODE = Path(__file__).with_name("pyfunc_model.py")
 OUTPUT_KINDS = ("mean", "sigma_epistemic", "sigma_aleatoric", "sigma_combined")
 OUTPUT_COLUMNS = tuple(f"{s}_{k}" for s in STATES for k in OUTPUT_KINDS)
 
@@ -66,29 +70,6 @@ def prediction_frame(pred) -> pd.DataFrame:
                          for k in OUTPUT_KINDS})
 
 
-def _python_model_class():
-    import mlflow.pyfunc
-    from mlflow.exceptions import MlflowException
-    from mlflow.protos.databricks_pb2 import INVALID_PARAMETER_VALUE
-
-    class EnsembleModel(mlflow.pyfunc.PythonModel):
-        """pyfunc wrapper of ``load_predictor(artifacts['model_dir'])``."""
-
-        def load_context(self, context) -> None:
-            from uam_pinn.models.predictor import load_predictor
-
-            self.model = load_predictor(context.artifacts["model_dir"])
-
-        def predict(self, context, model_input, params=None):
-            try:
-                states = check_states(model_input)
-            except ValueError as err:
-                raise MlflowException(str(err), error_code=INVALID_PARAMETER_VALUE) from None
-            return prediction_frame(self.model.predict(states))
-
-    return EnsembleModel
-
-
 def signature_and_example(example_states: np.ndarray):
     from mlflow.models import infer_signature
 
@@ -106,7 +87,7 @@ def log_ensemble(run_id: str, tracking_uri: str, model_dir: Path,
     signature, example = signature_and_example(example_states)
     with mlflow.start_run(run_id=run_id):
         info = mlflow.pyfunc.log_model(
-            name="model", python_model=_python_model_class()(),
+            name="model", python_model=str(MODEL_CODE),
             artifacts={"model_dir": str(model_dir)}, signature=signature,
             input_example=example, pip_requirements=["uam-pinn", "torch", "safetensors",
                                                      "pandas", "numpy", "mlflow"])

@@ -106,6 +106,17 @@ class GmrPredictor(Predictor):
                                             "half_range", "out_scale")}
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError(f"{path}: cannot read GMR arrays ({err})") from None
+        n = arrays["weights"].shape[0] if arrays["weights"].ndim else 0  # mixture components
+        shapes = {"weights": (n,), "means": (n, 2 * _D), "covariances": (n, 2 * _D, 2 * _D),
+                  "centre": (_D,), "half_range": (_D,), "out_scale": (_D,)}
+        for name, want in shapes.items():
+            if arrays[name].shape != want:
+                raise ValueError(f"{path}: array {name} has shape {arrays[name].shape}, expected "
+                                 f"{want} ({n} components of the joint 12 + 12 state density)")
+        if config.get("n_components", n) != n:
+            raise ValueError(f"{path}: holds {n} components, {Path(directory) / 'config.json'} "
+                             f"says n_components = {config['n_components']}; the two files come "
+                             "from different fits")
         info = {k: v for k, v in config.items()
                 if k not in ("format", "kind", "target", "horizon_steps", "n_components")}
         return cls(**arrays, target=config["target"], horizon_steps=config["horizon_steps"],

@@ -103,7 +103,8 @@ class EnsemblePredictor(Predictor):
         means, variances = [], []
         n = states.shape[-2]
         for start in range(0, n, self.chunk):
-            x = torch.as_tensor(states[..., start:start + self.chunk, :], dtype=torch.float32)
+            # a copy (float32): the caller's array may be read-only (e.g. from Parquet)
+            x = torch.from_numpy(np.array(states[..., start:start + self.chunk, :], np.float32))
             mean, var = self.model(x)
             means.append(mean.double().numpy())
             variances.append(None if var is None else var.double().numpy())
@@ -119,13 +120,20 @@ class EnsemblePredictor(Predictor):
 
 
 def read_config(directory: str | Path) -> dict:
+    """The folder's ``config.json`` as a mapping, or a one-line ValueError naming the file."""
     path = Path(directory) / store.CONFIG
     try:
-        return json.loads(path.read_text())
+        config = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ValueError(f"{path}: model config not found") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not valid JSON (not UTF-8 text)") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not valid JSON ({err.msg})") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"{path}: must be a JSON object with a 'format' key, got "
+                         f"{type(config).__name__}")
+    return config
 
 
 def load_predictor(directory: str | Path) -> Predictor:
@@ -141,9 +149,17 @@ def load_predictor(directory: str | Path) -> Predictor:
     if fmt == "uam-pinn ensemble v1":
         model, config = store.load_ensemble(directory)
         return EnsemblePredictor(model, config)
-    if fmt == gmr.FORMAT:
-        return gmr.GmrPredictor.load(directory)
-    if fmt == naive.FORMAT:
-        return naive.load(config)
+    try:
+        if fmt == gmr.FORMAT:
+            return gmr.GmrPredictor.load(directory)
+        if fmt == naive.FORMAT:
+            return naive.load(config)
+    except KeyError as err:  # the ensemble loader names its own missing keys
+        raise ValueError(f"{Path(directory) / store.CONFIG}: missing key {err}; not a complete "
+                         f"{fmt!r} config (retrain or restore the folder)") from None
+    except ValueError as err:
+        if str(directory) in str(err):
+            raise
+        raise ValueError(f"{Path(directory) / store.CONFIG}: {err}") from None
     raise ValueError(f"{Path(directory) / store.CONFIG}: unknown model format {fmt!r}; expected "
                      f"one of 'uam-pinn ensemble v1', {gmr.FORMAT!r}, {naive.FORMAT!r}")

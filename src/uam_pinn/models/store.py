@@ -65,20 +65,33 @@ def load_ensemble(directory: str | Path) -> tuple[StatePredictor, dict]:
     """
     directory = Path(directory)
     try:
-        config = json.loads((directory / CONFIG).read_text())
+        config = json.loads((directory / CONFIG).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ValueError(f"{directory / CONFIG}: ensemble config not found") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{directory / CONFIG}: not valid JSON (not UTF-8 text)") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"{directory / CONFIG}: not valid JSON ({err.msg})") from None
-    model = ModelConfig(**{**config["model"], "hidden": tuple(config["model"]["hidden"])})
-    norm = Normalisation(*(torch.tensor(config["normalisation"][k]) for k in
-                           ("centre", "half_range", "delta_std", "deriv_std")))
-    members = list(range(config["members"]))
-    predictor = build_predictor(members, model, norm, config["seed"])
+    try:
+        model = ModelConfig(**{**config["model"], "hidden": tuple(config["model"]["hidden"])})
+        stats = [torch.tensor(config["normalisation"][k])
+                 for k in ("centre", "half_range", "delta_std", "deriv_std")]
+        if any(tuple(v.shape) != (12,) for v in stats):
+            raise ValueError("normalisation: each statistic must hold 12 numbers")
+        norm = Normalisation(*stats)
+        members = list(range(config["members"]))
+        shards = [list(ids) for ids in config["shards"]]
+        predictor = build_predictor(members, model, norm, config["seed"])
+    except KeyError as err:
+        raise ValueError(f"{directory / CONFIG}: missing key {err}; not a complete "
+                         "'uam-pinn ensemble v1' config (retrain or restore the folder)") from None
+    except (TypeError, ValueError, AttributeError, RuntimeError) as err:
+        msg = (str(err).splitlines() or [type(err).__name__])[0][:160]
+        raise ValueError(f"{directory / CONFIG}: invalid ensemble config ({msg})") from None
     body = predictor.head.body
     merged = {k: torch.empty_like(v) for k, v in body.state_dict().items()}
     seen: list[int] = []
-    for shard, ids in enumerate(config["shards"]):
+    for shard, ids in enumerate(shards):
         path = shard_file(directory, shard)
         try:
             tensors = load_file(str(path))
@@ -92,9 +105,11 @@ def load_ensemble(directory: str | Path) -> tuple[StatePredictor, dict]:
             raise ValueError(f"{path}: tensors {sorted(tensors)} do not match the config's "
                              f"architecture {sorted(merged)}")
         for k, v in tensors.items():
-            if k not in merged or v.shape[1:] != merged[k].shape[1:] or v.shape[0] != len(ids):
+            want = (len(ids), *merged[k].shape[1:])
+            if tuple(v.shape) != want:
                 raise ValueError(f"{path}: tensor {k} {tuple(v.shape)} does not match the "
-                                 f"config's architecture")
+                                 f"config's architecture {want} (model.hidden "
+                                 f"{list(model.hidden)}, {len(ids)} members)")
             merged[k][ids] = v
         seen += ids
     if sorted(seen) != members:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -198,6 +199,19 @@ def _save_checkpoint(path: Path, state: dict) -> None:
     os.replace(tmp, path)
 
 
+def _read_checkpoint(checkpoint: Path | None, device: str) -> dict | None:
+    """The saved state, or None when there is none or it cannot be read (a damaged checkpoint
+    is a cache miss: the shard is trained afresh, with a warning)."""
+    if checkpoint is None or not checkpoint.exists():
+        return None
+    try:
+        return torch.load(checkpoint, weights_only=True, map_location=device)
+    except Exception as err:  # torch raises pickle/zip/runtime errors for a damaged file
+        warnings.warn(f"{checkpoint}: unreadable checkpoint ({type(err).__name__}); "
+                      "training this shard from the start", stacklevel=2)
+        return None
+
+
 def train_shard(member_ids: list[int], pairs: PairData, norm: Normalisation, body: RigidBody,
                 model: ModelConfig, cfg: TrainConfig, checkpoint: Path | None = None,
                 device: str = "cpu", progress: Callable[[int], None] | None = None
@@ -214,8 +228,8 @@ def train_shard(member_ids: list[int], pairs: PairData, norm: Normalisation, bod
     n_segments = int(pairs.segment.max()) + 1
     history = np.zeros((cfg.epochs + 1, len(member_ids), len(LOSS_NAMES)))
     start_epoch = 1
-    if checkpoint is not None and checkpoint.exists():
-        state = torch.load(checkpoint, weights_only=True, map_location=device)
+    state = _read_checkpoint(checkpoint, device)
+    if state is not None:
         if list(state["member_ids"]) != list(member_ids) or int(state["epochs"]) != cfg.epochs:
             raise ValueError(f"{checkpoint}: checkpoint is from another configuration")
         predictor.load_state_dict(state["model"])

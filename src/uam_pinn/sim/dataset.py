@@ -227,6 +227,32 @@ def _run_chunk(specs: list[RunSpec], params: SimulateParams, seed: int, dt: floa
     return part_path, diverged, stats
 
 
+def _chunk_parquet(args: tuple) -> tuple[pa.Buffer, list[int], dict[str, np.ndarray]]:
+    """Ray task: one chunk as Parquet bytes (the same bytes ``_run_chunk`` writes to disk)."""
+    specs, params, seed, dt = args
+    table, diverged, stats = simulate_specs(specs, params, seed, dt, None)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd", row_group_size=max(table.num_rows, 1))
+    return sink.getvalue(), diverged, stats
+
+
+def _run_chunks_on_ray(chunks: list[list[RunSpec]], params: SimulateParams, seed: int,
+                       dt: float, tmp_dir: Path, done: Callable[[], None]
+                       ) -> list[tuple[str, list[int], dict[str, np.ndarray]]]:
+    """The chunks as Ray tasks; each chunk's bytes are written to its part file on arrival."""
+    from uam_pinn.ray_tasks import map_tasks
+
+    def arrived(c: int, result: tuple) -> None:
+        (tmp_dir / f"part{c:05d}.parquet").write_bytes(memoryview(result[0]))
+        done()
+
+    results = map_tasks(_chunk_parquet, [(chunk, params, seed, dt) for chunk in chunks],
+                        address=params.ray_address, key="simulate.executor",
+                        num_cpus=params.ray_cpus_per_chunk, on_result=arrived)
+    return [(str(tmp_dir / f"part{c:05d}.parquet"), div, stats)
+            for c, (_, div, stats) in enumerate(results)]
+
+
 def _worker(args: tuple) -> tuple[str, list[int], dict[str, np.ndarray]]:
     *chunk_args, progress_queue = args
     pending = [0]
@@ -243,23 +269,34 @@ def _worker(args: tuple) -> tuple[str, list[int], dict[str, np.ndarray]]:
 def write_dataset(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
                   dest: Path, workers: int, desc: str = "simulate"
                   ) -> tuple[list[int], dict[str, float]]:
-    """Simulate ``specs`` in chunks on ``workers`` processes and write one Parquet file atomically.
+    """Simulate ``specs`` in chunks on ``workers`` processes (or as Ray tasks when
+    ``params.executor`` is 'ray') and write one Parquet file atomically.
 
     Returns:
         (indices of runs that diverged and were left out of the file, consistency metrics).
     """
     if not specs:
         raise ValueError(f"no runs to simulate for {dest}")
+    if params.executor == "ray":
+        from uam_pinn.ray_tasks import require_ray
+
+        require_ray("simulate.executor")  # before any work
     from tqdm import tqdm
 
     chunks = [specs[i:i + params.chunk_size] for i in range(0, len(specs), params.chunk_size)]
     n_steps = int(round(params.run_duration_s / dt))
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{dest.name}.parts.", dir=dest.parent))
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{dest.name}.parts.", dir=dest.parent))
+    except OSError as err:
+        raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
     try:
         bar = tqdm(total=len(chunks) * n_steps, desc=desc, unit="step", unit_scale=True,
                    mininterval=1.0)
-        if workers <= 1 or len(chunks) == 1:
+        if params.executor == "ray":
+            results = _run_chunks_on_ray(chunks, params, seed, dt, tmp_dir,
+                                         lambda: bar.update(n_steps))
+        elif workers <= 1 or len(chunks) == 1:
             results = [_run_chunk(chunk, params, seed, dt, str(tmp_dir / f"part{c:05d}.parquet"),
                                   bar.update) for c, chunk in enumerate(chunks)]
         else:
