@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             stats = {}
             for name, path in raw.items():
-                n_seg = pq_segments(path)
+                n_seg = pre.count_segments(path)
                 with tqdm(total=n_seg, desc=f"preprocess {name}", unit="seg") as bar:
                     stats[name] = pre.pass_one(path, tmp / f"{name}.parquet", dt, cfg,
                                                pp.chunk_segments, bar.update)
@@ -117,11 +117,6 @@ def main(argv: list[str] | None = None) -> int:
                      "extra_filter_k_sweep.md"):
             run.log_artifact(reports / "tables" / name)
     return 0
-
-
-def pq_segments(path: Path) -> int:
-    """Number of segments in a file (reads only the id column)."""
-    return int(pd.read_parquet(path, columns=["segment_id"])["segment_id"].nunique())
 
 
 if __name__ == "__main__":

@@ -44,10 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         metrics["n_diverged_ood"] = len(div_ood)
         metrics["wall_time_s"] = time.perf_counter() - t0
 
-        cols = summary.SUMMARY_COLUMNS
-        seg = summary.per_segment(pd.read_parquet(args.out_dir / "segments.parquet", columns=cols))
+        seg = summary.per_segment_file(args.out_dir / "segments.parquet")
         table = summary.dataset_table(seg)
-        ood = summary.per_segment(pd.read_parquet(args.out_dir / "ood.parquet", columns=cols))
+        ood = summary.per_segment_file(args.out_dir / "ood.parquet")
         tables = [("dataset", table), ("dataset_ood", summary.dataset_table(
             ood, TURBULENCE_LEVELS + (OOD_TURBULENCE_LEVEL,)))]
         metrics["n_segments"] = len(seg)

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pandas as pd
+import pyarrow.parquet as pq
 
 from uam_pinn.data.schema import REGIMES, TURBULENCE_LEVELS
 from uam_pinn.vehicle import KT_TO_FPS
@@ -26,6 +29,19 @@ def per_segment(df: pd.DataFrame) -> pd.DataFrame:
         out[f"{col}_min"] = g[col].min()
         out[f"{col}_mean"] = g[col].mean()
         out[f"{col}_max"] = g[col].max()
+    return out
+
+
+def per_segment_file(path: Path) -> pd.DataFrame:
+    """``per_segment`` of a segments file, read one row group at a time (the simulator writes
+    whole runs per row group), so memory stays at one row group whatever the file size."""
+    pf = pq.ParquetFile(path)
+    parts = [per_segment(pf.read_row_group(i, columns=SUMMARY_COLUMNS).to_pandas())
+             for i in range(pf.metadata.num_row_groups)]
+    out = pd.concat(parts).sort_index()
+    if out.index.has_duplicates:
+        raise ValueError(f"{path}: a segment spans two row groups (not a file the simulate "
+                         "stage wrote)")
     return out
 
 
