@@ -99,3 +99,8 @@ def subprocess_env() -> Callable[..., dict[str, str]]:
     """``subprocess_env(**extra)``: the current environment without tracking/DVC variables,
     with a git identity, DVC analytics off and the venv's bin first on PATH."""
     return _subprocess_env
+
+
+# The end-to-end pipeline copies (``smoke``, ``make_pipeline_copy``), shared by the smoke and
+# reliability tests: session-scoped, so the smoke pipeline runs once per session.
+from pipeline import _pipeline_source, make_pipeline_copy, smoke  # noqa: E402,F401

@@ -287,7 +287,10 @@ def test_gmr_and_naive_reload_bit_for_bit(tmp_path: Path) -> None:
     model.save(tmp_path / "gmr")
     loaded = load_predictor(tmp_path / "gmr")
     assert isinstance(loaded, gmr.GmrPredictor) and loaded.horizon_steps == 3
-    assert loaded.info["fit_time_s"] == info["fit_time_s"]
+    # the fit's wall time is not part of the model file (identical fits give identical files)
+    assert "fit_time_s" not in loaded.info
+    assert {k: v for k, v in loaded.info.items() if k in info} == {
+        k: v for k, v in info.items() if k not in gmr.TIMING_KEYS}
     assert_same(loaded.predict(states), model.predict(states))
     for obj in (naive.Persistence(4), naive.ConstantVelocity(0.01, 4)):
         naive.save(tmp_path / obj.name, obj)

@@ -6,26 +6,20 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("script,section", [("bench_simulator.py", "simulator")])
-def test_benchmark_tiny_run_writes_its_section(tmp_path: Path, script: str, section: str) -> None:
+def test_update_section_replaces_its_own_section_and_keeps_the_others(tmp_path: Path) -> None:
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from common import update_section
+
     out = tmp_path / "benchmarks.md"
     out.write_text("# Benchmarks\n\n<!-- other:start -->\nkept\n<!-- other:end -->\n")
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), "--tiny",
-                           "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    update_section(out, "mine", "first")
+    update_section(out, "mine", "second")
     text = out.read_text()
-    assert f"<!-- {section}:start -->" in text and f"<!-- {section}:end -->" in text
-    assert "kept" in text  # other sections survive the rewrite
-    assert "| ratio" in text or "| speed-up" in text
-    # A rerun replaces the section instead of appending a second copy.
-    subprocess.run([sys.executable, str(REPO / "benchmarks" / script), "--tiny", "--out",
-                    str(out)], check=True, capture_output=True, timeout=300)
-    assert out.read_text().count(f"<!-- {section}:start -->") == 1
+    assert text.count("<!-- mine:start -->") == 1 and "second" in text and "first" not in text
+    assert "kept" in text and text.index("other:start") < text.index("mine:start")
 
 
 def test_run_all_tiny_writes_every_section_with_machine_and_ratios(tmp_path: Path) -> None:

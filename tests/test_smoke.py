@@ -7,11 +7,8 @@ dvc.yaml and dvc.lock, not listed here.
 
 from __future__ import annotations
 
-import copy
 import json
 import re
-import shutil
-import sqlite3
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -20,108 +17,16 @@ import numpy as np
 import pytest
 import yaml
 
+# The copy-and-repro machinery and the session-scoped ``smoke`` fixture (with its snapshot) live
+# in pipeline.py, shared with test_reliability.py; the fixture reaches this module via conftest.py.
+from pipeline import _entries, _ok, _run, _runs
+
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
 
 #: Runs the train_baselines stage logs, one per trained model.
 BASELINE_RUNS = ("gmr", "standard_nn", "physics_free")
 #: The paper's figures the pipeline must produce (file name prefixes in reports/figures).
 PAPER_FIGURES = ("fig02", "fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10")
-
-#: Tiny values for the smoke run. Only keys that exist in the repo's params.yaml are
-#: overridden, so a renamed key cannot make the copy's params invalid by itself.
-SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
-    "ensemble": {"members": 2, "shards": 2, "workers": 1},
-    "train": {"epochs": 2, "batch_size": 64, "stride": 50, "n_segments": 4, "threads": 1},
-    "model": {"hidden": [16, 16]},
-    "preprocess": {"chunk_segments": 4},
-    "baselines": {"gmr": {"n_components": 2, "covariance_type": "full", "max_samples": 200,
-                          "max_iter": 100, "reg_covar": 1e-6}},
-    "evaluate": {"stride": 20, "rollout_horizons_s": [0.05, 0.5, 2.0]},
-}
-
-
-def _override_existing(params: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(params)
-    for section, values in overrides.items():
-        if isinstance(out.get(section), dict):
-            for k, v in values.items():
-                if k in out[section]:
-                    out[section][k] = v
-    return out
-
-
-def _run(cmd: list[str], cwd: Path, env: dict[str, str], timeout: int = 400
-         ) -> subprocess.CompletedProcess[str]:
-    res = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    return res
-
-
-def _ok(res: subprocess.CompletedProcess[str]) -> str:
-    assert res.returncode == 0, (
-        f"{' '.join(res.args)} -> {res.returncode}\n--- stdout\n{res.stdout[-6000:]}\n"
-        f"--- stderr\n{res.stderr[-6000:]}")
-    return res.stdout
-
-
-def _entries(items: list[Any]) -> list[str]:
-    return [next(iter(e)) if isinstance(e, dict) else e for e in items or []]
-
-
-def _runs(db: Path) -> list[dict[str, Any]]:
-    """Every MLflow run in the DB with its status, tags and params (read with sqlite3, so
-    the check doesn't depend on the MLflow client)."""
-    con = sqlite3.connect(db)
-    try:
-        runs = []
-        for run_uuid, name, status in con.execute("SELECT run_uuid, name, status FROM runs"):
-            tags = dict(con.execute("SELECT key, value FROM tags WHERE run_uuid=?", (run_uuid,)))
-            params = dict(con.execute("SELECT key, value FROM params WHERE run_uuid=?",
-                                      (run_uuid,)))
-            runs.append({"id": run_uuid, "name": name, "status": status, "tags": tags,
-                         "params": params})
-        return runs
-    finally:
-        con.close()
-
-
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory, repo_root: Path, tiny_params, subprocess_env) -> dict[str, Any]:
-    """A git copy of the repo (tracked + untracked-not-ignored files) with tiny params, after
-    one ``dvc repro``."""
-    root = tmp_path_factory.mktemp("smoke") / "repo"
-    root.mkdir()
-    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others",
-                             "--exclude-standard"], cwd=repo_root, capture_output=True,
-                            check=True).stdout.decode().split("\0")
-    for rel in filter(None, listed):
-        src = repo_root / rel
-        if src.is_file():  # deleted-but-tracked files are skipped
-            dst = root / rel
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst)
-    assert (root / "dvc.yaml").is_file() and (root / ".dvc" / "config").is_file()
-    (root / "mlflow.db").unlink(missing_ok=True)
-    (root / "dvc.lock").unlink(missing_ok=True)  # a fresh pipeline: every stage must run
-
-    repo_params = yaml.safe_load((repo_root / "params.yaml").read_text()) or {}
-    tiny = tiny_params()
-    params = _override_existing(repo_params, SMOKE_OVERRIDES)
-    params["base"] = {**params.get("base", {}), **tiny["base"]}
-    params["simulate"] = {**params.get("simulate", {}), **tiny["simulate"]}
-    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-
-    # The copy's own src first, so the stages run the code that DVC hashes (the venv's
-    # editable install points at the original checkout).
-    env = subprocess_env(PYTHONPATH=str(root / "src"))
-    git = ["git", "-c", "commit.gpgsign=false", "-c", "init.defaultBranch=main"]
-    _ok(_run(git + ["init", "-q"], root, env))
-    _ok(_run(git + ["add", "-A"], root, env))
-    _ok(_run(git + ["commit", "-q", "-m", "smoke copy"], root, env))
-    head = _ok(_run(["git", "rev-parse", "HEAD"], root, env)).strip()
-    repro = _run(["dvc", "repro"], root, env)
-    return {"root": root, "env": env, "repro": repro, "head": head,
-            "dvc_yaml": yaml.safe_load((root / "dvc.yaml").read_text())}
-
 
 def test_repro_succeeds_and_writes_every_declared_output(smoke: dict[str, Any]) -> None:
     _ok(smoke["repro"])
@@ -306,7 +211,7 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
             try:
                 if requests.get(f"{base}/health", timeout=2).status_code == 200:
                     break
-            except requests.ConnectionError:
+            except (requests.ConnectionError, requests.Timeout):  # up, not answering yet
                 pass
             time.sleep(0.5)
         else:

@@ -31,6 +31,10 @@ ARRAYS = "gmr.npz"
 _D = 12
 
 
+#: ``info`` entries left out of the saved config (they differ between identical runs).
+TIMING_KEYS = ("fit_time_s",)
+
+
 class GmrPredictor(Predictor):
     """Conditional Gaussian of y given x from a fitted joint mixture.
 
@@ -94,7 +98,9 @@ class GmrPredictor(Predictor):
         write_json(directory / "config.json", {
             "format": FORMAT, "kind": "gmr", "target": self.target,
             "horizon_steps": self.horizon_steps, "n_components": int(len(self.weights)),
-            **self.info})
+            # the fit's wall time is a measurement, not part of the model: it would make two
+            # identical fits differ (it is in reports/metrics/train_baselines.json)
+            **{k: v for k, v in self.info.items() if k not in TIMING_KEYS}})
 
     @classmethod
     def load(cls, directory: str | Path) -> "GmrPredictor":

@@ -1,0 +1,702 @@
+"""Reproducibility and fault tolerance of the REAL pipeline (issue 8), on the smoke params:
+
+- two clean pipelines give the same bytes (up to named timing values);
+- changing one param makes DVC rerun exactly the stages that depend on it;
+- SIGKILL of every stage at a random moment never leaves an output that looks complete but is
+  not, never lets a downstream stage run, and the rerun ends with the clean pipeline's outputs.
+
+The first clean pipeline is the session's ``smoke`` copy (pipeline.py) and its snapshot, taken
+right after its ``dvc repro``; the others are independent copies with the same code and params
+(``make_pipeline_copy``). A second ``dvc repro`` being a no-op is checked in test_smoke.py.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import pandas as pd
+import psutil
+import pytest
+import yaml
+
+from pipeline import _entries, _ok, _run, md5_file, output_md5s, take_snapshot
+
+
+#: Metrics keys that measure the machine, not the result: wall times of stages and fits, predict
+#: times and per-second rates. They are the only metrics keys that differ between two clean runs
+#: (simulate/preprocess/train_pinn wall_time_s, train_pinn member_samples_per_s, train_baselines
+#: gmr.fit_time_s and <net>.wall_time_s/member_samples_per_s, evaluate <split>.models.<model>.
+#: predict_time_s/predict_us_per_sample).
+TIMING_KEYS = frozenset({"wall_time_s", "fit_time_s", "predict_time_s", "predict_us_per_sample",
+                         "member_samples_per_s"})
+#: Table columns (CSV header / Markdown header cell) holding those timings: Table 3's
+#: "predict time (us/sample)", REPORT.md's "wall time (s)" and "predict us/sample".
+TIMING_COLUMN = re.compile(r"(\btime \((s|us/sample)\)|\bpredict us/sample)$")
+#: Table rows built from timings: REPORT.md's "Competitive computation time" claim (its
+#: evidence is the predict times, so its text, and possibly its verdict, follows them).
+TIMING_ROW = re.compile(r"^competitive computation time$", re.IGNORECASE)
+#: Where outputs must be byte-identical between two clean runs, whatever they hold.
+STRICT_PREFIXES = ("data/", "models/")
+
+
+# --- dvc.yaml graph --------------------------------------------------------------------------
+
+def _outs(stage: dict[str, Any]) -> list[str]:
+    return _entries(stage.get("outs")) + _entries(stage.get("metrics")) + _entries(
+        stage.get("plots"))
+
+
+def _deps_on(dvc_yaml: dict[str, Any]) -> dict[str, set[str]]:
+    """``{stage: stages whose outputs it depends on}`` (a dep equal to or inside an output)."""
+    stages = dvc_yaml["stages"]
+    producer = {o.rstrip("/"): name for name, st in stages.items() for o in _outs(st)}
+    graph: dict[str, set[str]] = {}
+    for name, st in stages.items():
+        ups = set()
+        for dep in _entries(st.get("deps")):
+            dep = dep.rstrip("/")
+            for out, prod in producer.items():
+                if dep == out or dep.startswith(out + "/") or out.startswith(dep + "/"):
+                    ups.add(prod)
+        graph[name] = ups - {name}
+    return graph
+
+
+def _downstream(dvc_yaml: dict[str, Any], roots: set[str]) -> set[str]:
+    graph = _deps_on(dvc_yaml)
+    found: set[str] = set()
+    frontier = set(roots)
+    while frontier:
+        nxt = {s for s, ups in graph.items() if ups & frontier} - found - roots
+        found |= nxt
+        frontier = nxt
+    return found
+
+
+def _param_entries(stage: dict[str, Any]) -> list[str]:
+    out: list[str] = []
+    for p in stage.get("params") or []:
+        if isinstance(p, dict):  # {file: [keys]}
+            for file, keys in p.items():
+                if file == "params.yaml":
+                    out += list(keys or [])
+        else:
+            out.append(p)
+    return out
+
+
+def _declaring(dvc_yaml: dict[str, Any], key: str) -> set[str]:
+    """Stages whose ``params`` cover ``key`` (the key itself or a section above it)."""
+    return {name for name, st in dvc_yaml["stages"].items()
+            if any(key == p or key.startswith(p + ".") for p in _param_entries(st))}
+
+
+# --- comparing outputs up to timing values ---------------------------------------------------
+
+def _drop_timing(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _drop_timing(v) for k, v in obj.items() if k not in TIMING_KEYS}
+    if isinstance(obj, list):
+        return [_drop_timing(v) for v in obj]
+    return obj
+
+
+def _flat(obj: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _flat(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _flat(v, f"{prefix}[{i}]")
+    else:
+        yield prefix, obj
+
+
+def _json_diff(a: Any, b: Any) -> list[str]:
+    fa, fb = dict(_flat(a)), dict(_flat(b))
+    missing = "<missing>"
+    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k, missing) != fb.get(k, missing))
+
+
+def _md_without_timing(text: str) -> list[str]:
+    """Markdown lines with the timing columns and rows of its tables removed (cells stripped,
+    so column widths that follow the timing values do not matter)."""
+    lines, header = [], None
+    for line in text.splitlines():
+        if not line.lstrip().startswith("|"):
+            header = None
+            lines.append(line)
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if header is None:
+            header = cells
+        if cells and TIMING_ROW.match(cells[0]):
+            continue
+        keep = [c for h, c in zip(header, cells) if not TIMING_COLUMN.search(h)]
+        lines.append("|".join("---" if set(c) <= set("-:") and c else c for c in keep))
+    return lines
+
+
+def _without_timing(rel: str, text: str) -> Any:
+    if rel.endswith(".json"):
+        return _drop_timing(json.loads(text))
+    if rel.endswith(".csv"):
+        df = pd.read_csv(io.StringIO(text))
+        return df.drop(columns=[c for c in df.columns if TIMING_COLUMN.search(str(c))]
+                       ).to_csv(index=False)
+    if rel.endswith(".md"):
+        return _md_without_timing(text)
+    raise AssertionError(f"{rel}: no timing-free comparison for this kind of file")
+
+
+def _has_timing(rel: str, text: str) -> bool:
+    """Whether the file holds a timing value at all (only then may it differ)."""
+    if rel.endswith(".json"):
+        return any(part.split("[")[0] in TIMING_KEYS
+                   for k, _ in _flat(json.loads(text)) for part in k.split("."))
+    first_line = text.splitlines()[0] if text else ""
+    cells = [c.strip() for line in text.splitlines() if line.lstrip().startswith("|")
+             for c in line.strip().strip("|").split("|")]
+    heads = [c.strip() for c in first_line.split(",")] if rel.endswith(".csv") else cells
+    return any(TIMING_COLUMN.search(h) for h in heads) or any(TIMING_ROW.match(c) for c in cells)
+
+
+def _equal_up_to_timing(rel: str, ref_text: str | None, path: Path) -> str | None:
+    """None if ``path`` equals the reference text once timing values are removed, else why."""
+    if ref_text is None or not rel.endswith((".json", ".csv", ".md")):
+        return "differs (not a file with timing values)"
+    text = path.read_text()
+    if not _has_timing(rel, ref_text):
+        return "differs and holds no timing value"
+    if rel.endswith(".json"):
+        keys = _json_diff(json.loads(ref_text), json.loads(text))
+        bad = [k for k in keys if not any(part.split("[")[0] in TIMING_KEYS
+                                          for part in k.split("."))]
+        return f"non-timing keys differ: {bad}" if bad else None
+    if _without_timing(rel, ref_text) != _without_timing(rel, text):
+        return "differs beyond its timing columns/rows"
+    return None
+
+
+def _compare_to_snapshot(snapshot: dict[str, Any], root: Path, strict: tuple[str, ...]
+                         ) -> tuple[list[str], dict[str, str]]:
+    """(problems, {output: 'timing only'}) comparing the copy's dvc.lock outputs with the
+    snapshot's: identical md5, or (outside ``strict`` prefixes) equal up to timing values."""
+    mine = output_md5s(root)
+    problems, timing_only = [], {}
+    if set(mine) != set(snapshot["md5"]):
+        problems.append(f"output files differ: only in snapshot "
+                        f"{sorted(set(snapshot['md5']) - set(mine))}, only here "
+                        f"{sorted(set(mine) - set(snapshot['md5']))}")
+    for rel in sorted(set(mine) & set(snapshot["md5"])):
+        if mine[rel] == snapshot["md5"][rel]:
+            continue
+        if mine[rel] is None or snapshot["md5"][rel] is None:
+            problems.append(f"{rel}: missing in one run")
+        elif rel.startswith(strict):
+            why = _equal_up_to_timing(rel, snapshot["text"].get(rel), root / rel)
+            problems.append(f"{rel}: md5 {mine[rel]} != {snapshot['md5'][rel]} "
+                            f"({why or 'equal up to timing values'})")
+        elif (why := _equal_up_to_timing(rel, snapshot["text"].get(rel), root / rel)):
+            problems.append(f"{rel}: {why}")
+        else:
+            timing_only[rel] = "timing only"
+    return problems, timing_only
+
+
+def _lock_problems(ref_text: str, root: Path, differing: set[str]) -> list[str]:
+    """dvc.lock of the copy vs the reference: same stages, cmds, params, and dep/out hashes
+    except for paths that are (or contain) outputs known to differ by timing values only."""
+    ref = yaml.safe_load(ref_text)["stages"]
+    mine = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+    problems = []
+    if set(ref) != set(mine):
+        return [f"dvc.lock stages {sorted(mine)} != {sorted(ref)}"]
+    for name in ref:
+        a, b = ref[name], mine[name]
+        if a.get("cmd") != b.get("cmd") or a.get("params") != b.get("params"):
+            problems.append(f"dvc.lock {name}: cmd or params differ")
+        for kind in ("deps", "outs"):
+            ha = {e["path"]: e.get("md5") for e in a.get(kind, [])}
+            hb = {e["path"]: e.get("md5") for e in b.get(kind, [])}
+            for path in ha.keys() | hb.keys():
+                if ha.get(path) != hb.get(path) and not any(
+                        d == path or d.startswith(path.rstrip("/") + "/") for d in differing):
+                    problems.append(f"dvc.lock {name} {kind} {path}: "
+                                    f"{hb.get(path)} != {ha.get(path)}")
+    return problems
+
+
+# --- the second clean pipeline, started beside the smoke one ---------------------------------
+
+@pytest.fixture(scope="session")
+def second_started(make_pipeline_copy) -> Iterator[dict[str, Any]]:
+    """An independent clean copy whose ``dvc repro`` starts in the background as soon as a test
+    asks for it (listed before ``smoke``, so both clean pipelines share the two cores)."""
+    root, env = make_pipeline_copy("second")
+    log = root.parent / "repro.log"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen(["dvc", "repro"], cwd=root, env=env, stdout=fh,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    info = {"root": root, "env": env, "proc": proc, "log": log, "t0": time.monotonic()}
+    yield info
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def _second(started: dict[str, Any]) -> dict[str, Any]:
+    """The second copy after its ``dvc repro`` finished (asserts it succeeded)."""
+    rc = started["proc"].wait(timeout=500)
+    if "seconds" not in started:
+        started["seconds"] = time.monotonic() - started["t0"]
+        print(f"second clean dvc repro: {started['seconds']:.0f} s (beside the smoke one)")
+    assert rc == 0, f"second dvc repro -> {rc}\n{started['log'].read_text()[-6000:]}"
+    return started
+
+
+# --- (a) two clean pipelines -----------------------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.timeout(580)
+def test_two_clean_pipelines_give_the_same_bytes(second_started, smoke) -> None:
+    """Every output in dvc.lock of a second clean pipeline has the md5 of the first one's,
+    except files holding timing values, which must be equal once those are removed; under
+    data/ and models/ no exception at all. Metrics JSONs are equal except TIMING_KEYS.
+
+    Measured: the only metrics keys that differ between two clean runs on CPU are
+    ``wall_time_s`` (simulate, preprocess, train_pinn, train_baselines' standard_nn and
+    physics_free), ``member_samples_per_s`` (train_pinn, the two baseline networks),
+    ``fit_time_s`` (train_baselines' gmr) and ``predict_time_s``/``predict_us_per_sample``
+    (evaluate, every model and split): wall-clock measurements of this machine's load. The
+    files carrying them differ only there: Table 3 and its OOD table (.md and .csv, column
+    "predict time (us/sample)") and REPORT.md (the training table's "wall time (s)" column,
+    the Table 3 columns "predict us/sample" and the "Competitive computation time" claim row
+    built from the predict times). Simulated and processed data, the scaler, the PINN and
+    baseline network weights (safetensors), the GMR arrays (npz), figures, plots and the
+    registered-model metrics are byte-identical: torch threads are pinned (train.threads = 1
+    in the smoke params), every seed derives from base.seed and no nondeterministic kernel is
+    involved on CPU, so no numeric tolerance is used.
+    (This test found that ``models/baselines/gmr/config.json`` stored the GMR's
+    ``fit_time_s``, so the ``models/baselines`` hash changed from run to run; fixed in gmr.py.)
+    """
+    second = _second(second_started)
+    _ok(smoke["repro"])
+    snap, root = smoke["snapshot"], second["root"]
+    assert snap["md5"] and all(h is not None for h in snap["md5"].values()), "snapshot incomplete"
+    problems, timing_only = _compare_to_snapshot(snap, root, STRICT_PREFIXES)
+
+    mine = take_snapshot(root, smoke["dvc_yaml"])["metrics"]
+    assert set(mine) == set(snap["metrics"])
+    differing_keys: set[str] = set()
+    for rel, ref in snap["metrics"].items():
+        diff = _json_diff(ref, mine[rel])
+        differing_keys |= {k.rsplit(".", 1)[-1] for k in diff}
+        bad = [k for k in diff if k.rsplit(".", 1)[-1] not in TIMING_KEYS]
+        if bad:
+            problems.append(f"{rel}: non-timing metrics differ: {bad}")
+    # The exclusion list names only what really moves (a stale name would hide nothing, but
+    # would mislead the next reader): at least the stage wall times and predict times move.
+    assert {"wall_time_s", "predict_us_per_sample"} <= differing_keys, differing_keys
+    problems += _lock_problems(snap["lock_text"], root, set(timing_only))
+    print("equal up to timing values only:", sorted(timing_only))
+    print("metrics keys that differ:", sorted(differing_keys))
+    assert not problems, "second clean pipeline differs from the first:\n" + "\n".join(problems)
+
+
+# --- (c) one param, exactly its stages -------------------------------------------------------
+
+def _set_key(params: dict[str, Any], key: str, value: Any) -> Any:
+    *path, last = key.split(".")
+    node = params
+    for part in path:
+        node = node[part]
+    assert last in node, f"{key} not in params.yaml"
+    old, node[last] = node[last], value
+    return old
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(580)
+@pytest.mark.parametrize("key, change", [
+    ("baselines.gmr.max_iter", lambda v: max(1, v // 10)),
+    ("evaluate.stride", lambda v: 2 * v),  # last: leaves the copy at the changed value
+])
+def test_changing_one_param_reruns_exactly_the_stages_that_depend_on_it(
+        second_started, key: str, change) -> None:
+    """After a clean repro, changing ``key`` makes ``dvc status`` report exactly the stages
+    whose ``params`` in dvc.yaml cover it (computed from dvc.yaml, not listed here); DVC lists
+    only those, as the downstream stages change once their upstream outputs do.
+
+    evaluate.stride: a real ``dvc repro`` then runs exactly those stages plus every stage
+    downstream of them (evaluate, register, report), skips all others, and leaves a clean
+    status at the new value. baselines.gmr.max_iter (a real rerun would cost train_baselines
+    and evaluate too): ``dvc repro --dry`` plans exactly the declaring stage, and restoring the
+    value restores a clean status."""
+    second = _second(second_started)
+    root, env = second["root"], second["env"]
+    dvc_yaml = yaml.safe_load((root / "dvc.yaml").read_text())
+    declaring = _declaring(dvc_yaml, key)
+    assert declaring, f"no stage declares {key}"
+    expected = declaring | _downstream(dvc_yaml, declaring)
+    text = (root / "params.yaml").read_text()
+    params = yaml.safe_load(text)
+    old = _set_key(params, key, None)
+    _set_key(params, key, change(old))
+    assert change(old) != old
+    assert json.loads(_ok(_run(["dvc", "status", "--json"], root, env))) == {}, "not clean before"
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    try:
+        status = json.loads(_ok(_run(["dvc", "status", "--json"], root, env)))
+        assert set(status) == declaring, f"{key}: dvc status {status}, expected {declaring}"
+        for stage, changes in status.items():
+            assert any("params.yaml" in c.get("changed deps", {}) for c in changes), (
+                stage, changes)
+        if key == "evaluate.stride":
+            # The one real repro of this test (the cheap case: nothing upstream of evaluate).
+            out = _ok(_run(["dvc", "repro"], root, env))
+            ran = set(re.findall(r"Running stage '([^']+)'", out))
+            assert ran == expected, f"{key}: ran {sorted(ran)}, expected {sorted(expected)}\n{out}"
+            skipped = set(re.findall(r"Stage '([^']+)' didn't change", out))
+            assert skipped == set(dvc_yaml["stages"]) - expected, out
+        else:
+            out = _ok(_run(["dvc", "repro", "--dry"], root, env))
+            ran = set(re.findall(r"Running stage '([^']+)'", out))
+            assert ran == declaring, (
+                f"{key}: dry run plans {sorted(ran)}, expected {sorted(declaring)}")
+    finally:
+        if key != "evaluate.stride":
+            (root / "params.yaml").write_text(text)
+    # dry run: restoring the value restores a clean status; real repro: clean at the new value
+    assert json.loads(_ok(_run(["dvc", "status", "--json"], root, env))) == {}
+
+
+# --- (b) SIGKILL at random moments -----------------------------------------------------------
+
+#: Environment variable that replays a kill sequence (the seed is printed by every run).
+SEED_ENV = "UAM_KILL_SEED"
+
+
+def _valid(path: Path) -> str | None:
+    """None if the file parses as what its name says it is, else why not."""
+    try:
+        if path.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            pq.read_table(path)
+        elif path.suffix == ".json":
+            json.loads(path.read_text())
+        elif path.suffix == ".csv":
+            assert len(pd.read_csv(path).columns) > 0
+        elif path.suffix == ".png":
+            from PIL import Image
+
+            with Image.open(path) as im:
+                im.verify()
+        elif path.suffix == ".safetensors":
+            from safetensors.numpy import load_file
+
+            load_file(str(path))
+        elif path.suffix == ".npz":
+            import numpy as np
+
+            with np.load(path, allow_pickle=False) as z:
+                [z[k] for k in z.files]
+        elif path.suffix == ".md":
+            assert path.read_text().strip()
+    except Exception as err:  # noqa: BLE001 - any failure to parse is the finding
+        return f"{type(err).__name__}: {err}"
+    return None
+
+
+def _is_temp(rel: str) -> bool:
+    """A temporary file of the atomic writers (uam_pinn.io / sim.dataset): hidden, .tmp or
+    inside a hidden .parts. folder; never a name the pipeline's readers open."""
+    return any(part.startswith(".") for part in Path(rel).parts)
+
+
+def _declared_files(root: Path, dvc_yaml: dict[str, Any], stage: str) -> dict[str, Path]:
+    """Every existing file of the stage's declared outputs (files inside directory outputs)."""
+    found = {}
+    for rel in _outs(dvc_yaml["stages"][stage]):
+        p = root / rel
+        if p.is_dir():
+            for f in p.rglob("*"):
+                if f.is_file():
+                    found[f.relative_to(root).as_posix()] = f
+        elif p.is_file():
+            found[rel] = p
+    return found
+
+
+def _lock_stages(root: Path) -> dict[str, Any]:
+    lock = root / "dvc.lock"
+    if not lock.exists():
+        return {}
+    data = yaml.safe_load(lock.read_text())  # a truncated dvc.lock fails here
+    return (data or {}).get("stages") or {}
+
+
+def _lock_matches_workspace(root: Path, stage: str, entry: dict[str, Any]) -> list[str]:
+    """Outputs dvc.lock records for a stage are on disk with those hashes (files directly,
+    directories through the .dir listing in the DVC cache)."""
+    problems = []
+    for out in entry.get("outs", []):
+        p, md5 = root / out["path"], out.get("md5", "")
+        if md5.endswith(".dir"):
+            obj = root / ".dvc" / "cache" / "files" / "md5" / md5[:2] / md5[2:]
+            listing = {e["relpath"]: e["md5"] for e in json.loads(obj.read_text())}
+            have = {f.relative_to(p).as_posix(): md5_file(f) for f in p.rglob("*") if f.is_file()}
+            if listing != have:
+                problems.append(f"{stage}: {out['path']} on disk != its dvc.lock listing")
+        elif not p.is_file() or md5_file(p) != md5:
+            problems.append(f"{stage}: {out['path']} on disk != dvc.lock")
+    return problems
+
+
+def _stage_of(proc: psutil.Process, stages: list[str]) -> str | None:
+    """The stage whose script a descendant of ``proc`` runs, if any."""
+    try:
+        children = proc.children(recursive=True)
+    except psutil.NoSuchProcess:
+        return None
+    for child in children:
+        try:
+            cmd = " ".join(child.cmdline())
+        except (psutil.NoSuchProcess, psutil.ZombieProcess, psutil.AccessDenied):
+            continue
+        for s in stages:
+            if f"stages/{s}.py" in cmd:
+                return s
+    return None
+
+
+def _group_alive(pgid: int) -> list[str]:
+    alive = []
+    for p in psutil.process_iter(["pid", "cmdline", "status"]):
+        try:
+            if os.getpgid(p.pid) == pgid and p.info["status"] != psutil.STATUS_ZOMBIE:
+                alive.append(f"{p.pid}: {' '.join(p.info['cmdline'] or [])[:120]}")
+        except (ProcessLookupError, psutil.NoSuchProcess):
+            continue
+    return alive
+
+
+def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[str],
+                 targets: set[str], rng: random.Random, budget_s: dict[str, float],
+                 log: Path) -> dict[str, Any]:
+    """Start ``cmd`` in its own session; once a stage in ``targets`` runs, wait a random part
+    of its expected duration and SIGKILL the whole process group. Returns what was killed."""
+    with open(log, "a") as fh:
+        fh.write(f"\n$ {' '.join(cmd)}\n")
+        fh.flush()
+        proc = subprocess.Popen(cmd, cwd=root, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    dvc = psutil.Process(proc.pid)
+    seen: list[str] = []
+    target, deadline, started = None, None, None
+    t_end = time.monotonic() + 400
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            return {"exited": proc.returncode, "seen": seen}
+        running = _stage_of(dvc, stages)
+        if running and (not seen or seen[-1] != running):
+            seen.append(running)
+        if target is None and running in targets:
+            target, started = running, time.monotonic()
+            deadline = started + rng.uniform(0.0, 0.8) * budget_s.get(running, 1.0)
+        if deadline is not None and time.monotonic() >= deadline:
+            at = _stage_of(dvc, stages)  # what really runs at the kill moment
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+            return {"target": target, "killed": at, "after_s": time.monotonic() - started,
+                    "planned_s": deadline - started, "seen": seen, "pgid": proc.pid}
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    raise AssertionError(f"{' '.join(cmd)}: no stage of {sorted(targets)} within 400 s "
+                         f"(seen {seen})\n{log.read_text()[-4000:]}")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(580)
+def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
+        make_pipeline_copy, smoke) -> None:
+    """In one clean copy, ``dvc repro`` is SIGKILLed (whole process group) once while each stage
+    of dvc.yaml runs, at a random moment (seeded; the seed and the kill moments are printed,
+    replay with UAM_KILL_SEED=<seed>), and restarted each time. After every kill: no process
+    of the group survives; dvc.lock parses and every stage it records has exactly those
+    outputs on disk; every existing file of the killed stage's outputs (other than hidden temp
+    files of the atomic writers) is a valid, complete file, equal to the clean run's (up to
+    timing values); a model folder with a config.json holds all its files; no stage downstream
+    of the killed one ran or changed. The restart needs no manual step (no stale DVC lock).
+    A final ``dvc repro`` without kill gives the clean pipeline's outputs and a clean status.
+
+    The kill moment is uniform in [0, 0.8 x the stage's expected seconds] after its process
+    appears (expected: its MLflow run time in the smoke pipeline + 0.5 s of start-up). A stage
+    that ends before its kill moment is forced to rerun with ``dvc repro -f -s <stage>`` and
+    killed then (the kill copy's dvc.lock keeps its complete entry; dvc status must flag it).
+    DVC leaves the killed process's entries in .dvc/tmp/rwlock; the next run drops those it
+    meets ("had been killed. Auto removed it from the lock file"), so no manual step is needed.
+    """
+    _ok(smoke["repro"])
+    snap = smoke["snapshot"]
+    seed = int(os.environ.get(SEED_ENV) or random.SystemRandom().randrange(2 ** 32))
+    rng = random.Random(seed)
+    print(f"kill sequence seed {seed} (replay: {SEED_ENV}={seed})")
+    root, env = make_pipeline_copy("sigkill")
+    dvc_yaml = yaml.safe_load((root / "dvc.yaml").read_text())
+    stages = list(dvc_yaml["stages"])
+    # Expected seconds from the stage process's start: its MLflow run in the smoke pipeline plus
+    # half a second of interpreter start-up and imports.
+    budget = {s: snap["stage_seconds"].get(s, 1.0) + 0.5 for s in stages}
+    log = root.parent / "kills.log"
+    killed: dict[str, dict[str, Any]] = {}
+    tmp_seen: set[str] = set()
+    stale_locks: list[str] = []
+    t0 = time.monotonic()
+
+    for attempt in range(3 * len(stages)):
+        todo = set(stages) - set(killed)
+        if not todo:
+            break
+        lock_before = _lock_stages(root)
+        done = [s for s in stages if s in lock_before]
+        # A stage already complete can only be killed again by forcing it to rerun.
+        forced = sorted(todo & set(done))
+        cmd = ["dvc", "repro", "-f", "-s", forced[0]] if forced else ["dvc", "repro"]
+        before = {s: {rel: md5_file(p) for rel, p in _declared_files(root, dvc_yaml, s).items()}
+                  for s in stages}
+        res = _kill_during(root, env, cmd, stages, todo, rng, budget, log)
+        assert "exited" not in res, (
+            f"seed {seed}: {' '.join(cmd)} ended ({res}) before a stage of {sorted(todo)} "
+            f"could be killed\n{log.read_text()[-4000:]}")
+        at = res["killed"]
+        print(f"seed {seed} kill {attempt}: {' '.join(cmd)}: target {res['target']}, "
+              f"{res['planned_s']:.2f} s planned, killed after {res['after_s']:.2f} s while "
+              f"{at or 'no stage (DVC between stages)'} ran; stages seen {res['seen']}")
+        where = f"seed {seed}, kill {attempt} ({at or 'between stages'})"
+
+        alive = []
+        for _ in range(50):
+            alive = _group_alive(res["pgid"])
+            if not alive:
+                break
+            time.sleep(0.1)
+        assert not alive, f"{where}: processes survive the SIGKILL of the group: {alive}"
+        lock_after = _lock_stages(root)
+        if at is not None and lock_after.get(at) != lock_before.get(at):
+            at = None  # it ended and DVC recorded it in the last milliseconds: not killed
+        status = json.loads(_ok(_run(["dvc", "status", "--json"], root, env)))
+        for s, entry in lock_after.items():
+            if s == at:  # dvc.lock keeps its last complete run (if any): DVC must see it stale
+                assert s in status, f"{where}: dvc status does not flag the killed stage {s}"
+                continue
+            problems = _lock_matches_workspace(root, s, entry)
+            assert not problems, f"{where}: {problems}"
+        rwlock = root / ".dvc" / "tmp" / "rwlock"
+        if rwlock.is_file() and json.loads(rwlock.read_text() or "{}") not in ({}, {
+                "read": {}, "write": {}}):
+            stale_locks.append(f"kill {attempt}: {rwlock.read_text()[:300]}")
+        for st in stages:  # temp files left inside any output
+            tmp_seen |= {rel for rel in _declared_files(root, dvc_yaml, st) if _is_temp(rel)}
+        killed_stage = at
+        if killed_stage is not None:
+            killed[killed_stage] = res
+            files = _declared_files(root, dvc_yaml, killed_stage)
+            for rel, p in files.items():
+                if _is_temp(rel):
+                    continue
+                why = _valid(p)
+                assert why is None, f"{where}: {rel} is not a valid file after the kill: {why}"
+                assert rel in snap["md5"], f"{where}: {rel} is not an output of the clean run"
+                if md5_file(p) != snap["md5"][rel]:
+                    why = _equal_up_to_timing(rel, snap["text"].get(rel), p)
+                    assert why is None, f"{where}: {rel} looks complete but {why}"
+            # A model folder is complete once its config.json (written last) is there.
+            for rel in files:
+                if rel.endswith("/config.json"):
+                    folder = rel[: -len("config.json")]
+                    want = {r for r in snap["md5"] if r.startswith(folder)}
+                    have = {r for r in files if r.startswith(folder) and not _is_temp(r)}
+                    assert want <= have, f"{where}: {rel} written but {sorted(want - have)} missing"
+            for s in _downstream(dvc_yaml, {killed_stage}):
+                assert s not in res["seen"], f"{where}: downstream stage {s} ran"
+                assert lock_after.get(s) == lock_before.get(s), f"{where}: dvc.lock of {s} changed"
+                now = {rel: md5_file(p) for rel, p in _declared_files(root, dvc_yaml, s).items()}
+                assert now == before[s], f"{where}: outputs of downstream stage {s} changed"
+    assert set(killed) == set(stages), f"seed {seed}: never killed {set(stages) - set(killed)}"
+    kill_s = time.monotonic() - t0
+
+    final = _run(["dvc", "repro"], root, env)
+    _ok(final)
+    assert "Unable to acquire lock" not in final.stdout + final.stderr + log.read_text()
+    problems, timing_only = _compare_to_snapshot(snap, root, ())
+    assert not problems, (f"seed {seed}: after the kills, outputs differ from the clean run:\n"
+                          + "\n".join(problems))
+    assert json.loads(_ok(_run(["dvc", "status", "--json"], root, env))) == {}
+    leftovers = sorted(p.relative_to(root).as_posix() for d in ("data", "models", "reports")
+                       for p in (root / d).rglob("*") if ".tmp" in p.name or ".parts." in p.name)
+    print(f"kills took {kill_s:.0f} s, final repro {time.monotonic() - t0 - kill_s:.0f} s; "
+          f"equal up to timing only: {sorted(timing_only)}; temp files seen in outputs: "
+          f"{sorted(tmp_seen)}; temp files left in data/models/reports: {leftovers}; "
+          f"rwlock after kills: {stale_locks}")
+
+
+def test_the_checks_catch_partial_files_and_non_timing_changes(tmp_path: Path) -> None:
+    """The comparisons above can fail: a truncated Parquet/JSON/PNG/safetensors file is not
+    valid, and a changed non-timing value is not 'equal up to timing' (JSON, CSV, Markdown),
+    while a changed timing value is."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from PIL import Image
+    from safetensors.numpy import save_file
+
+    files = {"a.parquet": lambda p: pq.write_table(pa.table({"x": np.arange(1000.0)}), p),
+             "a.json": lambda p: p.write_text(json.dumps({"x": list(range(100))})),
+             "a.png": lambda p: Image.new("RGB", (64, 64), "red").save(p),
+             "a.safetensors": lambda p: save_file({"w": np.ones((50, 50), np.float32)}, str(p))}
+    for name, write in files.items():
+        p = tmp_path / name
+        write(p)
+        assert _valid(p) is None, name
+        p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+        assert _valid(p) is not None, f"truncated {name} passes as valid"
+
+    ref = {"a": 1.0, "wall_time_s": 2.0, "m": {"predict_us_per_sample": 3.0, "mse_n": 0.5}}
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({**ref, "wall_time_s": 9.0}))
+    assert _equal_up_to_timing("r/m.json", json.dumps(ref), path) is None
+    path.write_text(json.dumps({**ref, "m": {"predict_us_per_sample": 3.0, "mse_n": 0.6}}))
+    assert "m.mse_n" in _equal_up_to_timing("r/m.json", json.dumps(ref), path)
+
+    csv = "model,MSE (n),predict time (us/sample)\npinn,0.1,7.8\n"
+    path = tmp_path / "t.csv"
+    path.write_text(csv.replace("7.8", "9.1"))
+    assert _equal_up_to_timing("r/t.csv", csv, path) is None
+    path.write_text(csv.replace("0.1", "0.2"))
+    assert _equal_up_to_timing("r/t.csv", csv, path) is not None
+
+    md = ("# R\n\n| model | MSE (n) | wall time (s) |\n|---|---|---|\n| pinn | 0.1 | 4.3 |\n\n"
+          "| claim | evidence | verdict |\n|---|---|---|\n"
+          "| Competitive computation time | PINN 7.8 | holds |\n| PINN beats NN | 0.1 | holds |\n")
+    path = tmp_path / "R.md"
+    path.write_text(md.replace("| 4.3 |", "|   12.25 |").replace("PINN 7.8 | holds",
+                                                                "PINN 99 | fails"))
+    assert _equal_up_to_timing("r/R.md", md, path) is None
+    for change in (("| 0.1 | 4.3", "| 0.2 | 4.3"), ("NN | 0.1 | holds", "NN | 0.1 | fails"),
+                   ("# R", "# S")):
+        path.write_text(md.replace(*change))
+        assert _equal_up_to_timing("r/R.md", md, path) is not None, change
+    table2 = "| claim | verdict |\n|---|---|\n| x | holds |\n"
+    path.write_text(table2.replace("holds", "fails"))
+    assert _equal_up_to_timing("r/table2.md", table2, path) is not None
