@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.pipeline:
         rows = bench_pipeline(args.pipeline)
         what = ("default `params.yaml`, in place" if args.pipeline == "default"
-                else "smoke params (tests/test_smoke.py sizes), temp copy")
+                else "smoke params (the sizes of the test suite's smoke pipeline), temp copy")
         update_section(args.out, f"stages-{args.pipeline}",
                        f"## Stages, {args.pipeline} pipeline (`benchmarks/bench_stages.py "
                        f"--pipeline {args.pipeline}`)\n\n{machine()}; {what}; "
