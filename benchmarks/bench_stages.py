@@ -32,18 +32,14 @@ from common import machine, measure, update_section  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: The smoke pipeline's params (the same tiny sizes tests/test_smoke.py uses).
-SMOKE: dict[str, dict[str, Any]] = {
-    "base": {"seed": 3, "dt_s": 0.005},
-    "simulate": {"n_segments": 6, "n_ood_segments": 3, "run_duration_s": 12.0,
-                 "segment_duration_s": 5.0, "chunk_size": 3, "workers": 2},
-    "ensemble": {"members": 2, "shards": 2, "workers": 1},
-    "train": {"epochs": 2, "batch_size": 64, "stride": 50, "n_segments": 4, "threads": 1},
-    "model": {"hidden": [16, 16]},
-    "preprocess": {"chunk_segments": 4},
-    "baselines": {"gmr": {"n_components": 2, "max_samples": 200, "max_iter": 100}},
-    "evaluate": {"stride": 20, "rollout_horizons_s": [0.05, 0.5, 2.0]},
-}
+# The smoke pipeline's params are the test suite's (tests/pipeline.py + tests/conftest.py), so
+# the benchmark times the pipeline CI runs.
+sys.path.insert(0, str(ROOT / "tests"))
+from conftest import TINY_BASE, TINY_SIMULATE  # noqa: E402
+from pipeline import SMOKE_OVERRIDES  # noqa: E402
+
+SMOKE: dict[str, dict[str, Any]] = {**SMOKE_OVERRIDES, "base": TINY_BASE,
+                                    "simulate": TINY_SIMULATE}
 
 
 def _deep_update(base: dict, over: dict) -> dict:
