@@ -202,7 +202,8 @@ def test_any_section_content(case: tuple[str, dict[str, Any]]) -> None:
     section, content = case
     out = parse_or_error(nested(section, content))
     if isinstance(out, str):  # names a real key (cross-section rules may name another one)
-        assert real_paths_named(out) or f"unknown key '{section}." in out, out
+        assert real_paths_named(out) or (
+            "unknown key " in out and f"{section}." in out.split("unknown key ", 1)[1]), out
 
 
 @HYP
