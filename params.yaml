@@ -30,7 +30,7 @@ simulate:
   glitches:
     rate: 0.0005                    # outliers per sample, flagged in injected_glitch
     magnitude_sigma: 8.0            # size in units of the segment's std of that state
-  chunk_size: 250                   # runs integrated together per process (~1 GB each; 500 is ~15% faster but peaks at 4.5 GB)
+  chunk_size: 600                   # most runs integrated together per process (training + OOD runs share chunks)
   workers: 2                        # processes (this machine has 2 cores)
   executor: local          # local (worker processes) | ray (Ray tasks; pip install -e '.[ray]')
   ray_address: null        # null: a local Ray for the stage; auto | ray://HOST:10001

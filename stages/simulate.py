@@ -19,7 +19,7 @@ from uam_pinn import io, plots, tracking  # noqa: E402
 from uam_pinn.data.schema import OOD_TURBULENCE_LEVEL, TURBULENCE_LEVELS  # noqa: E402
 from uam_pinn.params import load_params  # noqa: E402
 from uam_pinn.sim import summary  # noqa: E402
-from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_dataset  # noqa: E402
+from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_datasets  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,12 +35,12 @@ def main(argv: list[str] | None = None) -> int:
                             required=params.tracking.required) as run:
         t0 = time.perf_counter()
         metrics: dict[str, float] = {}
-        div, consistency = write_dataset(run_specs(sim, seed, TRAIN_STREAM), sim, seed, dt,
-                                         args.out_dir / "segments.parquet", sim.workers)
+        (div, consistency), (div_ood, _) = write_datasets(
+            [(run_specs(sim, seed, TRAIN_STREAM), args.out_dir / "segments.parquet"),
+             (run_specs(sim, seed, OOD_STREAM), args.out_dir / "ood.parquet")],
+            sim, seed, dt, sim.workers)
         metrics.update(consistency)
         metrics["n_diverged"] = len(div)
-        div_ood, _ = write_dataset(run_specs(sim, seed, OOD_STREAM), sim, seed, dt,
-                                   args.out_dir / "ood.parquet", sim.workers, "simulate ood")
         metrics["n_diverged_ood"] = len(div_ood)
         metrics["wall_time_s"] = time.perf_counter() - t0
 
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             io.write_text(reports / "tables" / f"extra_{name}.csv", tab.to_csv())
 
         chosen = summary.representative_segments(seg)
-        data = pd.read_parquet(args.out_dir / "segments.parquet",
+        data = pd.read_parquet(args.out_dir / "segments.parquet", columns=plots.FIG02_COLUMNS,
                                filters=[("segment_id", "in", list(chosen.values()))])
         fig = plots.fig02_profiles({r: data[data.segment_id == i] for r, i in chosen.items()})
         fig_path = reports / "figures" / "fig02_profiles.png"

@@ -226,7 +226,7 @@ def sim_params(**overrides) -> SimulateParams:
 def run_dataset(specs: list[RunSpec], params, seed: int) -> dict:
     """simulate_specs, also capturing the raw chunk it simulated (the clean trajectories)."""
     captured = []
-    real = dataset.simulate_chunk
+    real = dataset.integrate_chunk
 
     def spy(*args, **kwargs):
         result = real(*args, **kwargs)
@@ -234,7 +234,7 @@ def run_dataset(specs: list[RunSpec], params, seed: int) -> dict:
         return result
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(dataset, "simulate_chunk", spy)
+        mp.setattr(dataset, "integrate_chunk", spy)
         table, diverged, stats = dataset.simulate_specs(specs, params, seed, DT)
     assert len(captured) == 1
     return {"table": table, "diverged": diverged, "stats": stats, "raw": captured[0]}

@@ -460,13 +460,13 @@ def test_chunk_whose_runs_all_diverge(tmp_path: Path, tiny_params, monkeypatch) 
     from uam_pinn.sim.dataset import TRAIN_STREAM, run_specs, write_dataset
     from uam_pinn.sim.simulate import ChunkResult
 
-    real = dataset.simulate_chunk
+    real = dataset.integrate_chunk
 
     def all_diverge(*args, **kwargs):
         result = real(*args, **kwargs)
         return ChunkResult(result.samples, np.ones_like(result.diverged))
 
-    monkeypatch.setattr(dataset, "simulate_chunk", all_diverge)
+    monkeypatch.setattr(dataset, "integrate_chunk", all_diverge)
     p = parse_params(tiny_params(simulate={"chunk_size": 3}))
     specs = run_specs(p.simulate, p.base.seed, TRAIN_STREAM)[:3]
     dest = tmp_path / "segments.parquet"

@@ -171,7 +171,7 @@ class SimulateParams(_Section):
     ood: OodParams = OodParams()
     sensor_noise: SensorNoiseParams = SensorNoiseParams()
     glitches: GlitchParams = GlitchParams()
-    chunk_size: Annotated[int, Field(ge=1, le=5000)] = 250
+    chunk_size: Annotated[int, Field(ge=1, le=5000)] = 600
     workers: Annotated[int, Field(ge=1, le=64)] = 2
     executor: Executor = "local"
     ray_address: RayAddress = None

@@ -12,6 +12,10 @@ import pandas as pd  # noqa: E402
 REGIME_COLORS = {"hover": "tab:blue", "transition": "tab:orange", "cruise": "tab:green"}
 
 
+#: Columns ``fig02_profiles`` reads from a segments file.
+FIG02_COLUMNS = ["segment_id", "t", "x", "y", "z", "x_dot", "y_dot", "z_dot"]
+
+
 def fig02_profiles(segments: dict[str, pd.DataFrame]) -> plt.Figure:
     """Paper Fig. 2: position, velocity and acceleration in X, Y, Z against time.
 

@@ -147,6 +147,8 @@ class AirData(NamedTuple):
         beta: (n,) sideslip asin(v_a / V) (rad), 0 where V = 0.
         qbar: (n,) dynamic pressure (lbf/ft^2).
         rho: (n,) air density (slug/ft^3).
+        sin_alpha, cos_alpha: (n,) sin and cos of alpha, from the velocity components (the
+            aero model needs them several times; sqrt and divisions are cheaper than trig).
     """
 
     v_air: np.ndarray
@@ -155,23 +157,36 @@ class AirData(NamedTuple):
     beta: np.ndarray
     qbar: np.ndarray
     rho: np.ndarray
+    sin_alpha: np.ndarray
+    cos_alpha: np.ndarray
 
 
 def air_data(state: np.ndarray, wind_body: np.ndarray) -> AirData:
     """Air data from the state (n, 12) and the air-mass velocity in body axes (n, 3) (ft/s)."""
     v_air = state[:, 3:6] - wind_body
-    airspeed = np.sqrt(np.sum(v_air * v_air, axis=1))
-    alpha = np.arctan2(v_air[:, 2], v_air[:, 0])
-    beta = np.arcsin(np.clip(v_air[:, 1] / np.maximum(airspeed, 1e-9), -1.0, 1.0))
+    ua, va, wa = v_air[:, 0], v_air[:, 1], v_air[:, 2]
+    uw2 = ua * ua + wa * wa
+    airspeed = np.sqrt(uw2 + va * va)
+    alpha = np.arctan2(wa, ua)
+    # sin/cos of atan2(w, u) are w / |(u, w)| and u / |(u, w)|; alpha = 0 where u = w = 0.
+    uw = np.sqrt(uw2)
+    zero = uw == 0.0
+    inv = 1.0 / np.where(zero, 1.0, uw)
+    sin_alpha = wa * inv
+    cos_alpha = np.where(zero, 1.0, ua * inv)
+    beta = np.arcsin(np.minimum(np.maximum(va / np.maximum(airspeed, 1e-9), -1.0), 1.0))
     rho = density(-state[:, 2])
-    return AirData(v_air, airspeed, alpha, beta, 0.5 * rho * airspeed ** 2, rho)
+    return AirData(v_air, airspeed, alpha, beta, 0.5 * rho * airspeed ** 2, rho, sin_alpha,
+                   cos_alpha)
 
 
-def lift_coefficient(vehicle: LiftCruiseVehicle,
-                     alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lift_coefficient(vehicle: LiftCruiseVehicle, alpha: np.ndarray,
+                     sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """CL(alpha): linear CL0 + CL_alpha alpha blended into flat-plate 2 sin^2(a) cos(a) past stall.
 
-    Returns (CL, stall blend weight in [0, 1]; 1 = fully stalled).
+    ``sin_cos`` passes sin(alpha), cos(alpha) when already known. Returns (CL, stall blend
+    weight in [0, 1]; 1 = fully stalled).
 
     The sigmoid blend (Beard & McLain, "Small Unmanned Aircraft", Eq. 4.9) keeps CL smooth
     through stall and finite for any alpha, which hover (alpha anywhere) needs.
@@ -181,7 +196,8 @@ def lift_coefficient(vehicle: LiftCruiseVehicle,
     e1 = np.exp(np.clip(-m * (alpha - a0), -50.0, 50.0))
     e2 = np.exp(np.clip(m * (alpha + a0), -50.0, 50.0))
     sigma = (1.0 + e1 + e2) / ((1.0 + e1) * (1.0 + e2))
-    flat = 2.0 * np.sign(alpha) * np.sin(alpha) ** 2 * np.cos(alpha)
+    sa, ca = (np.sin(alpha), np.cos(alpha)) if sin_cos is None else sin_cos
+    flat = 2.0 * np.sign(alpha) * sa * sa * ca
     return (1.0 - sigma) * (vehicle.cl0 + vehicle.cl_alpha * alpha) + sigma * flat, sigma
 
 
@@ -196,11 +212,11 @@ def airframe_forces_moments(vehicle: LiftCruiseVehicle, state: np.ndarray, air: 
         surfaces: (n, 3) aileron, elevator, rudder (rad), or None for zero deflection (used by
             the controller to predict the moments it must add).
     """
-    cl, stall = lift_coefficient(vehicle, air.alpha)
-    cd = vehicle.cd0 + vehicle.cd_k * cl ** 2 + 1.2 * stall * np.sin(air.alpha) ** 2
+    sa, ca = air.sin_alpha, air.cos_alpha
+    cl, stall = lift_coefficient(vehicle, air.alpha, (sa, ca))
+    cd = vehicle.cd0 + vehicle.cd_k * cl ** 2 + 1.2 * stall * sa * sa
     qs = air.qbar * vehicle.wing_area
     v_hat = air.v_air / np.maximum(air.airspeed, 1e-9)[:, None]
-    ca, sa = np.cos(air.alpha), np.sin(air.alpha)
     fx = qs * (cl * sa - cd * v_hat[:, 0])
     fy = qs * (vehicle.cy_beta * air.beta - cd * v_hat[:, 1])
     fz = qs * (-cl * ca - cd * v_hat[:, 2])
@@ -212,7 +228,7 @@ def airframe_forces_moments(vehicle: LiftCruiseVehicle, state: np.ndarray, air: 
     # Pitch stiffness acts on sin(2 alpha)/2: equal to alpha at small angles, bounded past
     # stall, and continuous through alpha = +-180 deg (flying backwards in hover), where a
     # clipped alpha would flip sign and make the moment jump.
-    a_m = 0.5 * np.sin(2.0 * air.alpha)
+    a_m = sa * ca
     if surfaces is None:
         da = de = dr = 0.0
     else:

@@ -30,9 +30,12 @@ def stack(xs: Sequence[Any], axis: int = -1) -> Any:
             # Stack along a new leading axis and move it last: the result is a view whose
             # columns are contiguous, so per-variable access ``a[..., i]`` in the simulator's
             # hot loop runs on contiguous memory (about 2x faster element-wise ops).
-            stacked = np.stack(xs, axis=0)
-            # .T is the cheap spelling of moveaxis for the common 1-D-components case.
-            return stacked.T if stacked.ndim == 2 else np.moveaxis(stacked, 0, -1)
+            first = xs[0]
+            if isinstance(first, np.ndarray) and first.ndim == 1:
+                # 1-D components (the simulator's case): one concatenate + reshape is ~3x
+                # cheaper than np.stack, and .T is the cheap spelling of moveaxis.
+                return np.concatenate(xs).reshape(len(xs), first.shape[0]).T
+            return np.moveaxis(np.stack(xs, axis=0), 0, -1)
         return np.stack(xs, axis=axis)
     return xp.stack(list(xs), dim=axis)
 
@@ -48,10 +51,14 @@ def concat(parts: Sequence[Any]) -> Any:
 
 
 def rowwise_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, k) @ (k, m) computed row by row without BLAS.
+    """(n, k) @ (k, m) for the simulator's small per-run maps (k, m <= 8), with every row's
+    arithmetic independent of n.
 
-    BLAS picks a different kernel for a single row than for many (round-off differs by
-    ~1e-14), which would make a simulated run's bytes depend on how many runs share its
-    chunk; einsum's own loops give every row the same arithmetic whatever n is.
+    BLAS matmul is ~10x faster than einsum's loops at these shapes. Its matrix-matrix kernels
+    gave bit-identical rows for every n >= 2 and every offset tried (tests/test_simulator.py
+    checks it end to end), but a single row goes to the matrix-vector kernel, which rounds
+    differently (~4e-16); so one row is computed as two.
     """
-    return np.einsum("ij,jk->ik", a, b, optimize=False)
+    if a.shape[0] == 1:
+        return (np.concatenate([a, a]) @ b)[:1]
+    return a @ b

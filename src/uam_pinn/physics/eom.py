@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from uam_pinn.physics.backend import concat, namespace, stack
-from uam_pinn.physics.frames import body_to_ned, euler_rates
+from uam_pinn.physics.frames import (
+    EulerTrig,
+    dcm_from_trig,
+    euler_rates,
+    euler_trig,
+    rotate_body_to_ned,
+)
 
 Array = Any
 
@@ -63,7 +69,8 @@ def _matvec(m: tuple[tuple[float, ...], ...], a: Array, b: Array, c: Array) -> l
     return [m[i][0] * a + m[i][1] * b + m[i][2] * c for i in range(3)]
 
 
-def translational_dynamics(state: Array, forces: Array, body: RigidBody) -> Array:
+def translational_dynamics(state: Array, forces: Array, body: RigidBody,
+                           trig: EulerTrig | None = None) -> Array:
     """Body-axis acceleration (u_dot, v_dot, w_dot) in ft/s^2 (paper Eqs. 1-3).
 
     u_dot = r v - q w - g sin(theta) + X/m
@@ -74,16 +81,20 @@ def translational_dynamics(state: Array, forces: Array, body: RigidBody) -> Arra
         state: (..., 12) states in ``schema.STATES`` order.
         forces: (..., 3) aero-propulsive body forces X, Y, Z (lbf), gravity excluded.
         body: mass properties.
+        trig: sines and cosines of the state's Euler angles if already computed.
     """
     u, v, w, p, q, r = (state[..., i] for i in range(3, 9))
-    phi, theta = state[..., 9], state[..., 10]
-    xp = namespace(state)
+    if trig is None:
+        xp = namespace(state)
+        sf, cf = xp.sin(state[..., 9]), xp.cos(state[..., 9])
+        st, ct = xp.sin(state[..., 10]), xp.cos(state[..., 10])
+    else:
+        sf, cf, st, ct = trig.sf, trig.cf, trig.st, trig.ct
     g, m = body.g, body.mass
-    ct = xp.cos(theta)
     return stack([
-        r * v - q * w - g * xp.sin(theta) + forces[..., 0] / m,
-        p * w - r * u + g * xp.sin(phi) * ct + forces[..., 1] / m,
-        q * u - p * v + g * xp.cos(phi) * ct + forces[..., 2] / m,
+        r * v - q * w - g * st + forces[..., 0] / m,
+        p * w - r * u + g * sf * ct + forces[..., 1] / m,
+        q * u - p * v + g * cf * ct + forces[..., 2] / m,
     ])
 
 
@@ -108,28 +119,35 @@ def rotational_dynamics(state: Array, moments: Array, body: RigidBody) -> Array:
                          moments[..., 2] - gz))
 
 
-def kinematics(state: Array) -> tuple[Array, Array]:
+def kinematics(state: Array, trig: EulerTrig | None = None) -> tuple[Array, Array]:
     """Position rates (NED, ft/s) and Euler-angle rates (rad/s) of the state (..., 12)."""
     phi, theta, psi = state[..., 9], state[..., 10], state[..., 11]
-    pos_dot = body_to_ned(state[..., 3:6], phi, theta, psi)
-    att_dot = stack(list(euler_rates(state[..., 6], state[..., 7], state[..., 8], phi, theta)))
+    trig = euler_trig(phi, theta, psi) if trig is None else trig
+    pos_dot = rotate_body_to_ned(dcm_from_trig(trig), state[..., 3:6])
+    att_dot = stack(list(euler_rates(state[..., 6], state[..., 7], state[..., 8], phi, theta,
+                                     trig)))
     return pos_dot, att_dot
 
 
-def state_derivative(state: Array, forces_moments: Array, body: RigidBody) -> Array:
+def state_derivative(state: Array, forces_moments: Array, body: RigidBody,
+                     trig: EulerTrig | None = None) -> Array:
     """Full 12-state time derivative (``schema.STATE_DOTS`` order).
 
     Args:
         state: (..., 12) states (ft, ft/s, rad/s, rad).
         forces_moments: (..., 6) X, Y, Z (lbf), L, M, N (ft*lbf) in body axes, gravity excluded.
         body: mass properties.
+        trig: ``frames.euler_trig`` of the state's attitude if the caller already has it.
 
     Returns:
         (..., 12) derivatives: NED velocity, body accelerations, angular accelerations, Euler
         rates.
     """
-    pos_dot, att_dot = kinematics(state)
-    vel_dot = translational_dynamics(state, forces_moments[..., 0:3], body)
+    # The sines and cosines of the attitude are computed once for all three parts.
+    if trig is None:
+        trig = euler_trig(state[..., 9], state[..., 10], state[..., 11])
+    pos_dot, att_dot = kinematics(state, trig)
+    vel_dot = translational_dynamics(state, forces_moments[..., 0:3], body, trig)
     rate_dot = rotational_dynamics(state, forces_moments[..., 3:6], body)
     return concat([pos_dot, vel_dot, rate_dot, att_dot])
 

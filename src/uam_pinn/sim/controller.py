@@ -27,7 +27,12 @@ from typing import NamedTuple
 import numpy as np
 
 from uam_pinn.physics.backend import rowwise_matmul
-from uam_pinn.physics.frames import body_rates_from_euler_rates, body_to_ned, ned_to_body
+from uam_pinn.physics.frames import (
+    body_rates_from_euler_rates,
+    dcm_body_to_ned,
+    rotate_body_to_ned,
+    rotate_ned_to_body,
+)
 from uam_pinn.vehicle import (
     KT_TO_FPS,
     AirData,
@@ -78,9 +83,15 @@ class ControllerGains:
     surface_blend_kt: tuple[float, float] = (30.0, 80.0)
 
 
+def clip(x: np.ndarray, lo, hi) -> np.ndarray:
+    """np.clip for non-NaN input as two ufunc calls: np.clip's Python wrapper costs more than
+    the clipping itself on arrays of a few hundred runs, and a step clips ~20 times."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def smoothstep(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """C1 blend: 0 below ``lo``, 1 above ``hi``, 3s^2 - 2s^3 in between."""
-    s = np.clip((x - lo) / (hi - lo), 0.0, 1.0)
+    s = clip((x - lo) / (hi - lo), 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
 
 
@@ -111,7 +122,7 @@ class CascadeController:
         self._inertia = inertia
 
     def __call__(self, state: np.ndarray, air: AirData, effectors: Effectors,
-                 ref: ReferenceSample) -> Effectors:
+                 ref: ReferenceSample, dcm: list | None = None) -> Effectors:
         """Effector commands (saturated, before actuator lag) for the current state.
 
         Args:
@@ -119,22 +130,24 @@ class CascadeController:
             air: air data of the current state (the controller's airspeed/alpha/beta sensors).
             effectors: current actual effector states (pusher speed enters the moment model).
             ref: reference sample at the current time.
+            dcm: the state's body-to-NED DCM (``dcm_body_to_ned``) if the caller has it.
         """
         veh, g = self.vehicle, self.gains
         grav = veh.g
         phi, theta, psi = state[:, 9], state[:, 10], state[:, 11]
         omega = state[:, 6:9]
-        vel_n = body_to_ned(state[:, 3:6], phi, theta, psi)
+        c = dcm_body_to_ned(phi, theta, psi) if dcm is None else dcm
+        vel_n = rotate_body_to_ned(c, state[:, 3:6])
 
         # 1. Outer loop: desired specific force (NED).
         err_p = ref.pos - state[:, 0:3]
-        self.integral = np.clip(self.integral + err_p * self.dt, -g.integral_limit_ft_s,
-                                g.integral_limit_ft_s)
+        self.integral = clip(self.integral + err_p * self.dt, -g.integral_limit_ft_s,
+                             g.integral_limit_ft_s)
         acc = ref.acc + self._kp * err_p + self._kd * (ref.vel - vel_n) + g.ki * self.integral
         a_h_max = g.accel_horizontal_max_g * grav
         a_h = np.hypot(acc[:, 0], acc[:, 1])
         acc[:, 0:2] *= (np.minimum(1.0, a_h_max / np.maximum(a_h, 1e-9)))[:, None]
-        acc[:, 2] = np.clip(acc[:, 2], -g.accel_vertical_max_g * grav, g.accel_vertical_max_g * grav)
+        acc[:, 2] = clip(acc[:, 2], -g.accel_vertical_max_g * grav, g.accel_vertical_max_g * grav)
         f_ned = acc - np.array([0.0, 0.0, grav])
         airspeed_kt = air.airspeed / KT_TO_FPS
         wing = smoothstep(airspeed_kt, *g.rotor_fade_kt)  # 0 rotor-borne, 1 wing-borne
@@ -145,7 +158,7 @@ class CascadeController:
         # The tilt of the lift vector must also cancel the airframe's side force (crosswind in
         # hover) and, while rotor-borne, its drag; wing lift (body Z) is the lift vector itself.
         drag_side = np.stack([(1.0 - wing) * known[:, 0], known[:, 1], np.zeros_like(wing)], 1)
-        f_tilt = f_ned - body_to_ned(drag_side, phi, theta, psi) / veh.mass
+        f_tilt = f_ned - rotate_body_to_ned(c, drag_side) / veh.mass
         cp, sp = np.cos(ref.psi), np.sin(ref.psi)
         f_fwd = cp * f_tilt[:, 0] + sp * f_tilt[:, 1]
         f_side = -sp * f_tilt[:, 0] + cp * f_tilt[:, 1]
@@ -153,24 +166,24 @@ class CascadeController:
 
         # 2. Attitude commands.
         bank_max = np.deg2rad(g.bank_max_deg)
-        phi_d = np.clip(np.arctan2(f_side, f_up), -bank_max, bank_max)
+        phi_d = clip(np.arctan2(f_side, f_up), -bank_max, bank_max)
         # Rotor-borne pitch: nose-up only to brake (the pusher cannot reverse), plus a small
         # speed-scheduled nose-up attitude on the way into transition.
         theta_low = np.arctan2(-np.minimum(f_fwd, 0.0), f_up) + np.deg2rad(
-            g.transition_pitch_deg) * np.clip(airspeed_kt / 50.0, 0.0, 1.0)
+            g.transition_pitch_deg) * clip(airspeed_kt / 50.0, 0.0, 1.0)
         # Wing-borne pitch: flight-path angle + angle of attack. The angle of attack moves from
         # a modest transition value to the one that gives the lift the wing must carry alone
         # as the rotors fade, so rotor thrust is not tilted back (braking) mid-transition.
         lift_needed = veh.mass * np.hypot(f_side, f_up)
         cl_req = lift_needed / np.maximum(air.qbar * veh.wing_area, 1e-6)
-        alpha_lift = np.clip((cl_req - veh.cl0) / veh.cl_alpha, np.deg2rad(g.alpha_min_deg),
+        alpha_lift = clip((cl_req - veh.cl0) / veh.cl_alpha, np.deg2rad(g.alpha_min_deg),
                              np.deg2rad(g.alpha_max_deg))
         w_alpha = smoothstep(airspeed_kt, *g.alpha_blend_kt)
         alpha_d = (1.0 - w_alpha) * np.deg2rad(g.transition_pitch_deg) + w_alpha * alpha_lift
         gamma = np.arctan2(-vel_n[:, 2], np.maximum(np.hypot(vel_n[:, 0], vel_n[:, 1]), 1e-6))
         theta_wing = gamma + alpha_d * np.cos(phi)
         w_pitch = smoothstep(airspeed_kt, *g.pitch_blend_kt)
-        theta_d = np.clip((1.0 - w_pitch) * theta_low + w_pitch * theta_wing,
+        theta_d = clip((1.0 - w_pitch) * theta_low + w_pitch * theta_wing,
                           np.deg2rad(g.pitch_min_deg), np.deg2rad(g.pitch_max_deg))
         psi_dot_low = g.k_heading * wrap_angle(ref.psi - psi) + ref.psi_dot
         psi_dot_wing = grav * np.tan(phi) / np.maximum(air.airspeed, 30.0) + g.k_sideslip * air.beta
@@ -182,22 +195,22 @@ class CascadeController:
             axis=1)
         omega_dot_d = g.k_rate * (rates_d - omega)
         i_omega = rowwise_matmul(omega, self._inertia.T)
-        m_des = rowwise_matmul(omega_dot_d, self._inertia.T) + np.cross(omega, i_omega)
+        m_des = rowwise_matmul(omega_dot_d, self._inertia.T) + _cross(omega, i_omega)
         damping = veh.rotor_damping * effectors.rotor_omega.mean(axis=1)
         known[:, 3] -= damping * omega[:, 0]
         known[:, 4] -= damping * omega[:, 1]
         m_des = m_des - known[:, 3:6]
 
         # 4. Allocation.
-        f_body_des = veh.mass * ned_to_body(f_ned, phi, theta, psi)
+        f_body_des = veh.mass * rotate_ned_to_body(c, f_ned)
         f_eff = f_body_des - known[:, 0:3]
         # The wing takes the lift over through the pitch law as speed grows; the rotors stay
         # available (for a gust or a slow, heavy moment) until their authority fades to zero
         # at 95 kt, so a vehicle below wing-borne speed is never left without lift.
         rotor_avail = 1.0 - smoothstep(airspeed_kt, *g.rotor_authority_kt)
-        thrust_total = np.clip(-f_eff[:, 2], 0.0,
+        thrust_total = clip(-f_eff[:, 2], 0.0,
                                rotor_avail * self._rotor_thrust_max * len(veh.rotor_positions))
-        pusher_omega = np.clip(pusher_omega_for_thrust(veh, f_eff[:, 0], air.v_air[:, 0]),
+        pusher_omega = clip(pusher_omega_for_thrust(veh, f_eff[:, 0], air.v_air[:, 0]),
                                0.0, veh.pusher_omega_max)
 
         qs = air.qbar * veh.wing_area
@@ -205,12 +218,19 @@ class CascadeController:
                            qs * veh.span * veh.cn_dr], axis=1)  # moment per rad of deflection
         authority = np.abs(effect) * veh.surface_max
         share = smoothstep(airspeed_kt, *g.surface_blend_kt)[:, None]
-        m_surf = np.clip(share * m_des, -authority, authority)
-        surfaces = np.clip(m_surf / np.where(np.abs(effect) > 1e-9, effect, np.inf),
+        m_surf = clip(share * m_des, -authority, authority)
+        surfaces = clip(m_surf / np.where(np.abs(effect) > 1e-9, effect, np.inf),
                            -veh.surface_max, veh.surface_max)
         m_rot = m_des - m_surf
         demand = np.concatenate([thrust_total[:, None], m_rot], axis=1)
-        thrusts = np.clip(rowwise_matmul(demand, self._alloc_pinv.T), 0.0,
+        thrusts = clip(rowwise_matmul(demand, self._alloc_pinv.T), 0.0,
                           (rotor_avail * self._rotor_thrust_max)[:, None])
         rotor_omega = np.sqrt(thrusts / veh.rotor_kt)
         return Effectors(rotor_omega, pusher_omega, surfaces)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (np.cross's set-up dominates at this size)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)

@@ -9,6 +9,7 @@ not change the simulated trajectories.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import queue
 import shutil
@@ -16,9 +17,8 @@ import tempfile
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import Manager
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import pyarrow as pa
@@ -35,7 +35,13 @@ from uam_pinn.data.schema import (
 from uam_pinn.params import SimulateParams
 from uam_pinn.physics.eom import state_derivative
 from uam_pinn.sim.reference import plan_run
-from uam_pinn.sim.simulate import LOGGED, RunEnvironment, simulate_chunk
+from uam_pinn.sim.simulate import (
+    LOGGED,
+    ChunkResult,
+    RunEnvironment,
+    integrate_chunk,
+    prepare_chunk,
+)
 from uam_pinn.sim.turbulence import STATE_DIM, TURBULENCE_W20_KT, draw_gusts, mean_wind_ned
 from uam_pinn.vehicle import KT_TO_FPS, LiftCruiseVehicle
 from uam_pinn.io import OutputError
@@ -48,6 +54,16 @@ _GLITCH_FLOOR = np.array([1.0] * 3 + [0.5] * 3 + [0.01] * 3 + [0.01] * 3)
 
 _ARROW_TYPES = {"segment_id": pa.int64(), "regime": pa.string(), "turbulence": pa.string(),
                 "reference": pa.string(), "injected_glitch": pa.bool_(), "glitch_state": pa.int8()}
+#: Schema of the segment files (floats unless listed above).
+_SCHEMA = pa.schema([(name, _ARROW_TYPES.get(name, pa.float64())) for name in SEGMENT_COLUMNS])
+#: Per-segment label columns (constant over a segment; RunSpec attributes of the same name).
+_LABELS = ("regime", "turbulence", "reference")
+#: Segments per Parquet row group: what a reader holds in memory at once (~170 MB decoded).
+ROW_GROUP_SEGMENTS = 100
+#: Dictionary encoding only for the few-valued columns: on the float columns Parquet tries a
+#: dictionary, finds none and falls back, which halves write speed and quarters read speed.
+PARQUET_OPTIONS = {"compression": "zstd",
+                   "use_dictionary": ["segment_id", "regime", "turbulence", "reference"]}
 
 
 @dataclass(frozen=True)
@@ -128,17 +144,9 @@ def _corrupt(rng: np.random.Generator, states: np.ndarray, params: SimulateParam
     return noisy, flagged, glitch_state
 
 
-def simulate_specs(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
-                   progress: Callable[[int], None] | None = None
-                   ) -> tuple[pa.Table, list[int], dict[str, np.ndarray]]:
-    """Simulate a list of runs as one vectorised chunk.
-
-    Returns:
-        (table, indices of diverged runs, consistency statistics of the clean recorded data:
-        ``eom_abs_max`` = max |stored derivative - EoM(stored state, stored forces)| and sums of
-        squares of central-difference minus stored derivative per state, see
-        ``consistency_metrics``).
-    """
+def _simulate(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+              progress: Callable[[int], None] | None) -> ChunkResult:
+    """Draw every run's plan and disturbances from its own generators and integrate the chunk."""
     n_steps = int(round(params.run_duration_s / dt))
     window = int(round(params.segment_duration_s / dt)) + 1
     t = np.arange(n_steps + 1) * dt
@@ -150,46 +158,98 @@ def simulate_specs(specs: list[RunSpec], params: SimulateParams, seed: int, dt: 
                               env.wind_ned))
         envs.append(env)
     vehicle = LiftCruiseVehicle()
+    inputs = prepare_chunk(vehicle, plans, envs, dt)
+    del plans, envs  # their copies of the references and noise are in ``inputs`` now
     with np.errstate(all="ignore"):  # diverged runs may overflow; they are flagged below
-        result = simulate_chunk(vehicle, plans, envs, dt, n_steps, window, progress)
-    del plans, envs  # the references and noise of the chunk are no longer needed
-    stats = _consistency_stats(vehicle, result.samples, ~result.diverged, dt)
-    columns: dict[str, list[np.ndarray]] = {c: [] for c in SEGMENT_COLUMNS}
-    diverged = []
-    id_offset = 0 if specs[0].stream == TRAIN_STREAM else params.n_segments
-    for i, spec in enumerate(specs):
-        if result.diverged[i]:
-            diverged.append(spec.index)
-            continue
-        samples = result.samples[i]
-        states, flagged, glitch_state = _corrupt(
-            np.random.default_rng([seed, spec.stream, spec.index, 1]), samples[:, :12], params)
-        values = dict(zip(LOGGED, samples.T))
-        values.update(zip(STATES, states.T))
-        columns["segment_id"].append(np.full(window, id_offset + spec.index, dtype=np.int64))
-        columns["t"].append(np.arange(window) * dt)
-        for name, label in (("regime", spec.regime), ("turbulence", spec.turbulence),
-                            ("reference", spec.reference)):
-            columns[name].append(np.full(window, label, dtype=object))
-        for name in LOGGED:
-            columns[name].append(values[name])
-        columns["injected_glitch"].append(flagged)
-        columns["glitch_state"].append(glitch_state)
-    arrays = {}
-    for name in SEGMENT_COLUMNS:
-        # Explicit types, so a chunk whose runs all diverged still has the file's schema.
-        kind = _ARROW_TYPES.get(name, pa.float64())
-        arrays[name] = pa.array(np.concatenate(columns[name]) if columns[name] else [], type=kind)
-    return pa.table(arrays), diverged, stats
+        return integrate_chunk(vehicle, inputs, dt, n_steps, window, progress)
 
 
-def _consistency_stats(vehicle: LiftCruiseVehicle, samples: np.ndarray, keep: np.ndarray,
+def _segment_id(spec: RunSpec, params: SimulateParams) -> int:
+    """Training segments are numbered 0..n-1, OOD segments from n on (one id space)."""
+    return spec.index + (0 if spec.stream == TRAIN_STREAM else params.n_segments)
+
+
+def _tables(specs: list[RunSpec], samples: np.ndarray, rows: np.ndarray, params: SimulateParams,
+            seed: int, dt: float) -> Iterator[pa.Table]:
+    """The runs ``specs`` (recorded in ``samples[rows]``) as Arrow tables of at most
+    ``ROW_GROUP_SEGMENTS`` segments; an empty list gives one empty table with the schema.
+
+    Building one row group at a time keeps a chunk's memory at its raw samples plus one row
+    group, instead of a second copy of the whole chunk.
+    """
+    window = samples.shape[1]
+    for start in range(0, max(len(specs), 1), ROW_GROUP_SEGMENTS):
+        stop = min(start + ROW_GROUP_SEGMENTS, len(specs))
+        group = specs[start:stop]
+        # (variable, run, sample) copy: each logged column of the row group is then one
+        # contiguous array, with no per-run pieces to concatenate.
+        cols = np.ascontiguousarray(samples[rows[start:stop]].transpose(2, 0, 1))
+        flags, glitch_states = [], []
+        for j, spec in enumerate(group):
+            states, flagged, glitch_state = _corrupt(
+                np.random.default_rng([seed, spec.stream, spec.index, 1]),
+                samples[rows[start + j], :, :12], params)
+            cols[:12, j] = states.T  # the recorded (noisy) states replace the clean ones
+            flags.append(flagged)
+            glitch_states.append(glitch_state)
+        arrays = {name: pa.array(cols[i].reshape(-1)) for i, name in enumerate(LOGGED)}
+        arrays["segment_id"] = pa.array(np.repeat(
+            np.array([_segment_id(s, params) for s in group], dtype=np.int64), window))
+        arrays["t"] = pa.array(np.tile(np.arange(window) * dt, len(group)))
+        arrays["injected_glitch"] = pa.array(np.concatenate(flags) if flags else [], pa.bool_())
+        arrays["glitch_state"] = pa.array(np.concatenate(glitch_states) if flags else [], pa.int8())
+        for name in _LABELS:
+            # A label is constant over a segment: repeat its index and take from the few
+            # distinct strings (converting millions of Python strings costs ~1 s per chunk).
+            values = [getattr(s, name) for s in group]
+            distinct = sorted(set(values))
+            index = np.repeat(np.array([distinct.index(v) for v in values], dtype=np.int64), window)
+            arrays[name] = pa.array(distinct, type=pa.string()).take(pa.array(index, pa.int64()))
+        yield pa.table({name: arrays[name].cast(_SCHEMA.field(name).type)
+                        for name in SEGMENT_COLUMNS})
+
+
+def _by_stream(specs: list[RunSpec], result: ChunkResult, dt: float
+               ) -> dict[int, tuple[list[RunSpec], np.ndarray, list[int], dict[str, np.ndarray]]]:
+    """Split a chunk's result by stream: (kept specs, their rows in the chunk, indices of the
+    diverged runs, consistency statistics of the kept runs)."""
+    out = {}
+    streams = np.array([s.stream for s in specs])
+    for stream in dict.fromkeys(int(s) for s in streams):
+        rows = np.flatnonzero(streams == stream)
+        keep = rows[~result.diverged[rows]]
+        diverged = [specs[i].index for i in rows[result.diverged[rows]]]
+        stats = _consistency_stats(LiftCruiseVehicle(), result.samples, keep, dt)
+        out[stream] = ([specs[i] for i in keep], keep, diverged, stats)
+    return out
+
+
+def simulate_specs(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+                   progress: Callable[[int], None] | None = None
+                   ) -> tuple[pa.Table, list[int], dict[str, np.ndarray]]:
+    """Simulate the runs of ONE stream as one vectorised chunk, in memory.
+
+    Returns:
+        (table, indices of diverged runs, consistency statistics of the clean recorded data:
+        ``eom_abs_max`` = max |stored derivative - EoM(stored state, stored forces)| and sums of
+        squares of central-difference minus stored derivative per state, see
+        ``consistency_metrics``).
+    """
+    if len({s.stream for s in specs}) != 1:
+        raise ValueError("simulate_specs takes the runs of one stream")
+    result = _simulate(specs, params, seed, dt, progress)
+    ((kept, rows, diverged, stats),) = _by_stream(specs, result, dt).values()
+    table = pa.concat_tables(list(_tables(kept, result.samples, rows, params, seed, dt)))
+    return table, diverged, stats
+
+
+def _consistency_stats(vehicle: LiftCruiseVehicle, samples: np.ndarray, rows: np.ndarray,
                        dt: float, batch: int = 50) -> dict[str, np.ndarray]:
-    """EoM and central-difference statistics of the kept runs, 50 runs at a time (memory)."""
+    """EoM and central-difference statistics of the runs ``rows``, 50 runs at a time (memory)."""
     eom_max, cd_sq, ref_sq, count = 0.0, np.zeros(12), np.zeros(12), 0
-    rows = np.flatnonzero(keep)
     for start in range(0, len(rows), batch):
-        block = samples[rows[start:start + batch]]
+        # Column-major copy: every per-variable slice below is then contiguous (2.6x faster).
+        block = np.asfortranarray(samples[rows[start:start + batch], :, :30])
         state, sdot, fm = block[..., 0:12], block[..., 12:24], block[..., 24:30]
         eom_max = max(eom_max, float(np.max(np.abs(state_derivative(state, fm, vehicle.body)
                                                    - sdot))))
@@ -219,119 +279,202 @@ def consistency_metrics(stats: list[dict[str, np.ndarray]]) -> dict[str, float]:
     return out
 
 
+def chunk_bounds(n_runs: int, chunk_size: int, workers: int) -> list[tuple[int, int]]:
+    """Split ``n_runs`` runs into chunks of at most ``chunk_size`` that keep ``workers`` busy.
+
+    The per-step cost of a chunk is mostly numpy call overhead, so fewer, larger chunks are
+    faster: the count is the smallest multiple of ``workers`` (or ``workers`` itself) that
+    respects ``chunk_size``, and sizes differ by at most one run.
+    """
+    n_chunks = -(-n_runs // chunk_size)
+    n_chunks = max(n_chunks, min(workers, n_runs)) if n_chunks <= workers else (
+        -(-n_chunks // workers) * workers)
+    n_chunks = max(1, min(n_chunks, n_runs))
+    edges = [n_runs * c // n_chunks for c in range(n_chunks + 1)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+ChunkOut = dict[int, tuple[object, list[int], dict[str, np.ndarray]]]
+
+
+def _write_parts(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+                 sinks: dict[int, object], progress: Callable[[int], None] | None
+                 ) -> dict[int, tuple[list[int], dict[str, np.ndarray]]]:
+    """Simulate one chunk and write each stream's segments to its sink (path or buffer)."""
+    result = _simulate(specs, params, seed, dt, progress)
+    out = {}
+    for stream, (kept, rows, diverged, stats) in _by_stream(specs, result, dt).items():
+        with pq.ParquetWriter(sinks[stream], _SCHEMA, **PARQUET_OPTIONS) as writer:
+            for table in _tables(kept, result.samples, rows, params, seed, dt):
+                writer.write_table(table, row_group_size=max(table.num_rows, 1))
+        out[stream] = (diverged, stats)
+    return out
+
+
 def _run_chunk(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
-               part_path: str, progress: Callable[[int], None] | None
-               ) -> tuple[str, list[int], dict[str, np.ndarray]]:
-    table, diverged, stats = simulate_specs(specs, params, seed, dt, progress)
-    pq.write_table(table, part_path, compression="zstd", row_group_size=max(table.num_rows, 1))
-    return part_path, diverged, stats
+               part_paths: dict[int, str], progress: Callable[[int], None] | None) -> ChunkOut:
+    done = _write_parts(specs, params, seed, dt, part_paths, progress)
+    return {s: (part_paths[s], div, stats) for s, (div, stats) in done.items()}
 
 
-def _chunk_parquet(args: tuple) -> tuple[pa.Buffer, list[int], dict[str, np.ndarray]]:
-    """Ray task: one chunk as Parquet bytes (the same bytes ``_run_chunk`` writes to disk)."""
+def _chunk_parquet(args: tuple) -> ChunkOut:
+    """Ray task: one chunk as Parquet bytes per stream (the bytes ``_run_chunk`` writes)."""
     specs, params, seed, dt = args
-    table, diverged, stats = simulate_specs(specs, params, seed, dt, None)
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, compression="zstd", row_group_size=max(table.num_rows, 1))
-    return sink.getvalue(), diverged, stats
+    sinks = {s: pa.BufferOutputStream() for s in {spec.stream for spec in specs}}
+    done = _write_parts(specs, params, seed, dt, sinks, None)
+    return {s: (sinks[s].getvalue(), div, stats) for s, (div, stats) in done.items()}
 
 
 def _run_chunks_on_ray(chunks: list[list[RunSpec]], params: SimulateParams, seed: int,
-                       dt: float, tmp_dir: Path, done: Callable[[], None]
-                       ) -> list[tuple[str, list[int], dict[str, np.ndarray]]]:
-    """The chunks as Ray tasks; each chunk's bytes are written to its part file on arrival."""
+                       dt: float, parts: list[dict[int, str]], done: Callable[[], None]
+                       ) -> list[ChunkOut]:
+    """The chunks as Ray tasks; each chunk's bytes are written to its part files on arrival."""
     from uam_pinn.ray_tasks import map_tasks
 
-    def arrived(c: int, result: tuple) -> None:
-        (tmp_dir / f"part{c:05d}.parquet").write_bytes(memoryview(result[0]))
+    def arrived(c: int, result: ChunkOut) -> None:
+        for stream, (data, _, _) in result.items():
+            Path(parts[c][stream]).write_bytes(memoryview(data))
         done()
 
     results = map_tasks(_chunk_parquet, [(chunk, params, seed, dt) for chunk in chunks],
                         address=params.ray_address, key="simulate.executor",
                         num_cpus=params.ray_cpus_per_chunk, on_result=arrived)
-    return [(str(tmp_dir / f"part{c:05d}.parquet"), div, stats)
-            for c, (_, div, stats) in enumerate(results)]
+    return [{s: (parts[c][s], div, stats) for s, (_, div, stats) in result.items()}
+            for c, result in enumerate(results)]
 
 
-def _worker(args: tuple) -> tuple[str, list[int], dict[str, np.ndarray]]:
-    *chunk_args, progress_queue = args
+_PROGRESS_QUEUE = None  # set in each pool worker by ``_init_worker``
+
+
+def _init_worker(progress_queue) -> None:
+    global _PROGRESS_QUEUE
+    _PROGRESS_QUEUE = progress_queue
+
+
+def _worker(args: tuple) -> ChunkOut:
     pending = [0]
 
     def tick(k: int) -> None:  # batch the progress updates to keep queue traffic low
         pending[0] += k
         if pending[0] >= 200:
-            progress_queue.put(pending[0])
+            _PROGRESS_QUEUE.put(pending[0])
             pending[0] = 0
 
-    return _run_chunk(*chunk_args, tick)
+    return _run_chunk(*args, tick)
 
 
-def write_dataset(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
-                  dest: Path, workers: int, desc: str = "simulate"
-                  ) -> tuple[list[int], dict[str, float]]:
-    """Simulate ``specs`` in chunks on ``workers`` processes (or as Ray tasks when
-    ``params.executor`` is 'ray') and write one Parquet file atomically.
+def _run_local(chunks: list[list[RunSpec]], params: SimulateParams, seed: int, dt: float,
+               parts: list[dict[int, str]], workers: int, bar) -> list[ChunkOut]:
+    """The chunks in this process (one worker) or on a process pool, with a shared progress bar."""
+    if workers <= 1 or len(chunks) == 1:
+        return [_run_chunk(chunk, params, seed, dt, parts[c], bar.update)
+                for c, chunk in enumerate(chunks)]
+    # A plain queue handed to the workers at start-up (a Manager would add a server process).
+    progress_queue = multiprocessing.get_context().Queue()
+    stop = threading.Event()
+
+    def pump() -> None:
+        while not stop.is_set():
+            try:
+                bar.update(progress_queue.get(timeout=0.2))
+            except queue.Empty:
+                pass
+
+    pumper = threading.Thread(target=pump, daemon=True)
+    pumper.start()
+    jobs = [(chunk, params, seed, dt, parts[c]) for c, chunk in enumerate(chunks)]
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), initializer=_init_worker,
+                                 initargs=(progress_queue,)) as pool:
+            return list(pool.map(_worker, jobs))
+    finally:
+        stop.set()
+        pumper.join()
+        progress_queue.close()
+
+
+def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulateParams,
+                   seed: int, dt: float, workers: int, desc: str = "simulate"
+                   ) -> list[tuple[list[int], dict[str, float]]]:
+    """Simulate the runs of several files (e.g. training and OOD) and write each atomically.
+
+    All runs share one set of chunks (``chunk_bounds``), so a small file (the OOD set) does not
+    get a poorly filled chunk of its own; chunks run on ``workers`` processes, or as Ray tasks
+    when ``params.executor`` is 'ray'. Each chunk writes one part file per output it holds runs
+    of, and each output is merged from its parts in run order.
+
+    Args:
+        outputs: (runs, destination) per file; the runs of one file share one stream.
 
     Returns:
-        (indices of runs that diverged and were left out of the file, consistency metrics).
+        Per output: (indices of runs that diverged and were left out of the file, consistency
+        metrics of its clean recorded data).
     """
-    if not specs:
-        raise ValueError(f"no runs to simulate for {dest}")
+    for specs, dest in outputs:
+        if not specs:
+            raise ValueError(f"no runs to simulate for {dest}")
+        if len({s.stream for s in specs}) != 1:
+            raise ValueError(f"the runs for {dest} mix streams")
+    if len({specs[0].stream for specs, _ in outputs}) != len(outputs):
+        raise ValueError("two outputs with runs of the same stream")
     if params.executor == "ray":
         from uam_pinn.ray_tasks import require_ray
 
         require_ray("simulate.executor")  # before any work
     from tqdm import tqdm
 
-    chunks = [specs[i:i + params.chunk_size] for i in range(0, len(specs), params.chunk_size)]
+    dest_of = {specs[0].stream: dest for specs, dest in outputs}
+    every = [spec for specs, _ in outputs for spec in specs]
+    chunks = [every[a:b] for a, b in chunk_bounds(len(every), params.chunk_size, workers)]
     n_steps = int(round(params.run_duration_s / dt))
+    tmp_dirs: dict[int, Path] = {}
     try:
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{dest.name}.parts.", dir=dest.parent))
-    except OSError as err:
-        raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
-    try:
+        try:
+            for stream, dest in dest_of.items():
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                tmp_dirs[stream] = Path(tempfile.mkdtemp(prefix=f".{dest.name}.parts.",
+                                                         dir=dest.parent))
+        except OSError as err:
+            raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
+        parts = [{s: str(tmp_dirs[s] / f"part{c:05d}.parquet") for s in {x.stream for x in chunk}}
+                 for c, chunk in enumerate(chunks)]
         bar = tqdm(total=len(chunks) * n_steps, desc=desc, unit="step", unit_scale=True,
                    mininterval=1.0)
         if params.executor == "ray":
-            results = _run_chunks_on_ray(chunks, params, seed, dt, tmp_dir,
+            results = _run_chunks_on_ray(chunks, params, seed, dt, parts,
                                          lambda: bar.update(n_steps))
-        elif workers <= 1 or len(chunks) == 1:
-            results = [_run_chunk(chunk, params, seed, dt, str(tmp_dir / f"part{c:05d}.parquet"),
-                                  bar.update) for c, chunk in enumerate(chunks)]
         else:
-            with Manager() as manager:
-                progress_queue = manager.Queue()
-                stop = threading.Event()
-
-                def pump() -> None:
-                    while not stop.is_set():
-                        try:
-                            bar.update(progress_queue.get(timeout=0.2))
-                        except queue.Empty:
-                            pass
-
-                pumper = threading.Thread(target=pump, daemon=True)
-                pumper.start()
-                jobs = [(chunk, params, seed, dt, str(tmp_dir / f"part{c:05d}.parquet"),
-                         progress_queue) for c, chunk in enumerate(chunks)]
-                with ProcessPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
-                    results = list(pool.map(_worker, jobs))
-                stop.set()
-                pumper.join()
-        parts = [p for p, _, _ in results]
-        diverged = [d for _, div, _ in results for d in div]
+            results = _run_local(chunks, params, seed, dt, parts, workers, bar)
         bar.close()
-        tmp_file = tmp_dir / "merged.parquet"
-        schema = pq.read_schema(parts[0])
-        with pq.ParquetWriter(tmp_file, schema, compression="zstd") as writer:
+        summary = []
+        for specs, dest in outputs:
+            stream = specs[0].stream
+            mine = [r[stream] for r in results if stream in r]
+            _merge([path for path, _, _ in mine], tmp_dirs[stream] / "merged.parquet", dest)
+            summary.append(([d for _, div, _ in mine for d in div],
+                            consistency_metrics([st for _, _, st in mine])))
+        return summary
+    finally:
+        for tmp_dir in tmp_dirs.values():
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+
+
+def _merge(parts: list[str], tmp_file: Path, dest: Path) -> None:
+    """Concatenate part files row group by row group into ``dest`` (atomic replace)."""
+    try:
+        with pq.ParquetWriter(tmp_file, _SCHEMA, **PARQUET_OPTIONS) as writer:
             for part in parts:
                 pf = pq.ParquetFile(part)
                 for g in range(pf.num_row_groups):
-                    writer.write_table(pf.read_row_group(g))
+                    group = pf.read_row_group(g)
+                    writer.write_table(group, row_group_size=max(group.num_rows, 1))
         os.replace(tmp_file, dest)
     except OSError as err:
         raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
-    finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    return diverged, consistency_metrics([st for _, _, st in results])
+
+
+def write_dataset(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+                  dest: Path, workers: int, desc: str = "simulate"
+                  ) -> tuple[list[int], dict[str, float]]:
+    """``write_datasets`` for one file."""
+    return write_datasets([(specs, dest)], params, seed, dt, workers, desc)[0]

@@ -4,7 +4,8 @@ One RK4 step advances every run of a chunk together: the integrated state is the
 states plus the actuator states (8 rotor speeds, pusher speed, 3 surfaces), whose first-order
 lags see the controller command held over the step (zero-order hold, like a sampled flight
 computer). Wind (mean + gusts in NED, Dryden turbulence in body axes) is also held over a step, in body
-axes.
+axes; the Dryden filter advances every step, its coefficients are refreshed every
+``TURBULENCE_COEFFICIENT_HOLD`` steps.
 
 What is logged at each sample t_k is the state s_k, the forces and moments F_k that act at t_k
 (computed from s_k and the actual, lagged and saturated effector states) and s_dot_k =
@@ -23,7 +24,7 @@ import numpy as np
 
 from uam_pinn.data.schema import STATES
 from uam_pinn.physics.eom import state_derivative
-from uam_pinn.physics.frames import ned_to_body
+from uam_pinn.physics.frames import dcm_from_trig, euler_trig, ned_to_body, rotate_ned_to_body
 from uam_pinn.sim.controller import CascadeController, ReferenceSample
 from uam_pinn.sim.reference import RunPlan, build_reference
 from uam_pinn.sim.turbulence import STATE_DIM, DrydenFilter, one_minus_cosine_gusts
@@ -36,6 +37,17 @@ from uam_pinn.vehicle import (
     airframe_forces_moments,
     air_data,
 )
+
+#: Steps over which the Dryden filter coefficients (intensity, scale length, L / V time
+#: constants) are held. They follow altitude and airspeed, which change on time scales of
+#: seconds, while the shortest time constant is L / V >= 10 ft / 250 ft/s = 40 ms; a 50 ms hold
+#: changes no statistic measurably, keeps the filter exactly stationary (its unit-variance form
+#: is stationary for any held T), and removes ~10% of a step's cost.
+TURBULENCE_COEFFICIENT_HOLD = 10
+
+#: Steps per block of the per-step inputs (references, turbulence noise); the integrator
+#: frees each block once past it, so a chunk's memory falls as its recorded windows grow.
+BLOCK_STEPS = 1000
 
 #: Names of the logged per-sample quantities, in column order of ``ChunkResult.samples``.
 LOGGED: tuple[str, ...] = (
@@ -122,6 +134,85 @@ def _diverged(state: np.ndarray) -> np.ndarray:
             | (np.abs(state[:, 10]) > lim) | (state[:, 2] > 0.0))
 
 
+@dataclass
+class ChunkInputs:
+    """Everything the integrator needs about a chunk of n runs, as arrays (no per-run objects).
+
+    The per-step arrays are lists of blocks of ``BLOCK_STEPS`` steps, so the integrator can
+    release the blocks it has passed (``integrate_chunk`` empties these lists).
+
+    Attributes:
+        ref: blocks of (steps, n, 11) float32 reference pos, vel, acc, psi, psi_dot.
+        state0: (n, 12) initial (trim) states.
+        act0: (n, 12) initial actuator states: 8 rotor speeds, pusher speed, 3 surfaces.
+        w20: (n,) Dryden W20 (ft/s).
+        wind_mean: (n, 3) mean wind NED (ft/s).
+        gust_start, gust_duration: (n, k) 1-cosine gust slots (s); unused slots start at inf.
+        gust_amplitude: (n, k, 3) peak gust velocities NED (ft/s).
+        noise: blocks of (steps, n, 3) standard normals driving the Dryden filters.
+        turbulence_init: (n, 5) standard normals of the stationary filter start.
+        k0: (n,) step index where each run's recorded window starts.
+    """
+
+    ref: list[np.ndarray | None]
+    state0: np.ndarray
+    act0: np.ndarray
+    w20: np.ndarray
+    wind_mean: np.ndarray
+    gust_start: np.ndarray
+    gust_duration: np.ndarray
+    gust_amplitude: np.ndarray
+    noise: list[np.ndarray | None]
+    turbulence_init: np.ndarray
+    k0: np.ndarray
+
+
+def prepare_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
+                  environments: list[RunEnvironment], dt: float) -> ChunkInputs:
+    """Collect the runs' references, trims and disturbances into the chunk's arrays.
+
+    The per-run objects can be dropped afterwards (they hold a second copy of the references
+    and noise, ~0.7 MB per 80 s run).
+    """
+    n = len(plans)
+    # float32 halves the largest array of a chunk (0.35 GB for 500 runs x 80 s); its 2e-3 ft
+    # resolution at 20,000 ft is far below any tracking error.
+    # Steps to prepare: the turbulence noise covers the run (n_steps + 1 samples); a plan's
+    # reference may extend further.
+    n_t = len(environments[0].turbulence_noise)
+    if any(len(p.psi) < n_t for p in plans) or any(len(e.turbulence_noise) != n_t
+                                                   for e in environments):
+        raise ValueError("every run needs a reference and turbulence noise for all its steps")
+    starts = range(0, n_t, BLOCK_STEPS)
+    ref = [np.empty((min(BLOCK_STEPS, n_t - a), n, 11), dtype=np.float32) for a in starts]
+    noise = [np.empty((len(r), n, 3), dtype=environments[0].turbulence_noise.dtype) for r in ref]
+    for i, (plan, env) in enumerate(zip(plans, environments)):
+        full = build_reference(plan, dt)
+        for block, block_noise, a in zip(ref, noise, starts):
+            block[:, i] = full[a:a + len(block)]
+            block_noise[:, i] = env.turbulence_noise[a:a + len(block)]
+    state = np.zeros((n, 12))
+    act = np.zeros((n, 12))
+    for i, (plan, env) in enumerate(zip(plans, environments)):
+        s0, e0 = trim_state(vehicle, plan, env.wind_ned)
+        state[i] = s0
+        act[i] = np.concatenate([e0.rotor_omega[0], e0.pusher_omega, e0.surfaces[0]])
+    k_max = max(len(e.gust_start) for e in environments)
+    g_start = np.full((n, k_max), np.inf)
+    g_dur = np.ones((n, k_max))
+    g_amp = np.zeros((n, k_max, 3))
+    for i, e in enumerate(environments):
+        k = len(e.gust_start)
+        g_start[i, :k], g_dur[i, :k], g_amp[i, :k] = e.gust_start, e.gust_duration, e.gust_amplitude
+    return ChunkInputs(
+        ref=ref, state0=state, act0=act, w20=np.array([e.w20_fps for e in environments]),
+        wind_mean=np.stack([e.wind_ned for e in environments]), gust_start=g_start,
+        gust_duration=g_dur, gust_amplitude=g_amp,
+        noise=noise,
+        turbulence_init=np.stack([e.turbulence_init for e in environments]),
+        k0=np.array([int(round(p.window_start_s / dt)) for p in plans]))
+
+
 def simulate_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
                    environments: list[RunEnvironment], dt: float, n_steps: int,
                    window_samples: int, progress=None) -> ChunkResult:
@@ -139,33 +230,29 @@ def simulate_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
     Returns:
         The recorded windows and a divergence flag per run.
     """
-    n = len(plans)
-    # float32 halves the largest array of a chunk (0.35 GB for 500 runs x 80 s); its 2e-3 ft
-    # resolution at 20,000 ft is far below any tracking error.
-    ref = np.stack([build_reference(p, dt).astype(np.float32) for p in plans], axis=1)
-    state = np.zeros((n, 12))
-    rotor, pusher, surf = np.zeros((n, 8)), np.zeros(n), np.zeros((n, 3))
-    for i, (plan, env) in enumerate(zip(plans, environments)):
-        s0, e0 = trim_state(vehicle, plan, env.wind_ned)
-        state[i], rotor[i], pusher[i], surf[i] = s0, e0.rotor_omega[0], e0.pusher_omega[0], e0.surfaces[0]
-    w20 = np.array([e.w20_fps for e in environments])
-    wind_mean = np.stack([e.wind_ned for e in environments])
-    k_max = max(len(e.gust_start) for e in environments)
-    g_start = np.full((n, k_max), np.inf)
-    g_dur = np.ones((n, k_max))
-    g_amp = np.zeros((n, k_max, 3))
-    for i, e in enumerate(environments):
-        k = len(e.gust_start)
-        g_start[i, :k], g_dur[i, :k], g_amp[i, :k] = e.gust_start, e.gust_duration, e.gust_amplitude
-    noise = np.stack([e.turbulence_noise for e in environments], axis=1)  # (n_t, n, 3)
+    return integrate_chunk(vehicle, prepare_chunk(vehicle, plans, environments, dt), dt,
+                           n_steps, window_samples, progress)
+
+
+def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, n_steps: int,
+                    window_samples: int, progress=None) -> ChunkResult:
+    """Integrate a prepared chunk (see ``simulate_chunk`` for the arguments)."""
+    n = len(inputs.k0)
+    if sum(len(b) for b in inputs.ref if b is not None) < n_steps + 1:
+        raise ValueError(f"the chunk's inputs cover fewer than the {n_steps + 1} steps asked for")
+    ref_blocks, noise_blocks = inputs.ref, inputs.noise
+    w20, wind_mean, k0 = inputs.w20, inputs.wind_mean, inputs.k0
+    g_start, g_dur, g_amp = inputs.gust_start, inputs.gust_duration, inputs.gust_amplitude
+    state = inputs.state0
     dryden = DrydenFilter(n, dt)
-    dryden.reset(np.stack([e.turbulence_init for e in environments]))
+    dryden.reset(inputs.turbulence_init)
     controller = CascadeController(vehicle, n, dt)
 
-    k0 = np.array([int(round(p.window_start_s / dt)) for p in plans])
     if np.any(k0 + window_samples - 1 > n_steps) or np.any(k0 < 0):
         raise ValueError("a recorded window extends past the end of its run")
-    out = np.full((n, window_samples, len(LOGGED)), np.nan)
+    # Every run records every sample of its window (checked above), so ``out`` needs no
+    # filling; its pages become resident only as the windows are written.
+    out = np.empty((n, window_samples, len(LOGGED)))
     diverged = np.zeros(n, dtype=bool)
     rows = np.arange(n)
     tau = np.concatenate([np.full(8, vehicle.tau_rotor), [vehicle.tau_pusher],
@@ -178,18 +265,27 @@ def simulate_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
 
     # Column-contiguous (Fortran-order) state arrays: every model function reads columns.
     state = np.asfortranarray(state)
-    act = np.asfortranarray(np.concatenate([rotor, pusher[:, None], surf], axis=1))
+    act = np.asfortranarray(inputs.act0)
     for k in range(n_steps + 1):
         t = k * dt
-        turb = dryden.step(noise[k], airspeed, -state[:, 2], w20)
+        if k % TURBULENCE_COEFFICIENT_HOLD == 0:
+            turb_coeff = dryden.coefficients(airspeed, -state[:, 2], w20)
+        block, offset = divmod(k, BLOCK_STEPS)
+        if offset == 0 and block > 0:  # release the blocks already integrated
+            ref_blocks[block - 1] = noise_blocks[block - 1] = None
+        turb = dryden.advance(noise_blocks[block][offset], turb_coeff)
         wind_ned = wind_mean + one_minus_cosine_gusts(t, g_start, g_dur, g_amp)
 
         # The air-mass velocity in body axes is held over the step like the turbulence (the
         # attitude changes by < 0.01 rad in 5 ms), which saves a rotation per RK4 stage.
-        wind_b = ned_to_body(wind_ned, state[:, 9], state[:, 10], state[:, 11]) + turb
+        # One set of attitude sines/cosines serves the wind rotation, the recorded derivative
+        # and the controller.
+        trig = euler_trig(state[:, 9], state[:, 10], state[:, 11])
+        dcm = dcm_from_trig(trig)
+        wind_b = rotate_ned_to_body(dcm, wind_ned) + turb
         eff = split(act)
         fm, air = forces_moments(vehicle, state, wind_b, eff)
-        sdot = state_derivative(state, fm, body)
+        sdot = state_derivative(state, fm, body, trig)
         airspeed = air.airspeed
         rec = (k >= k0) & (k < k0 + window_samples)
         if np.any(rec):
@@ -200,9 +296,9 @@ def simulate_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
         diverged |= _diverged(state) & (k < k0 + window_samples)
         if k == n_steps:
             break
-        refk = ref[k].astype(np.float64)
+        refk = ref_blocks[block][offset].astype(np.float64)
         cmd = controller(state, air, eff, ReferenceSample(refk[:, 0:3], refk[:, 3:6], refk[:, 6:9],
-                                                          refk[:, 9], refk[:, 10]))
+                                                          refk[:, 9], refk[:, 10]), dcm)
         cmd_act = np.concatenate([cmd.rotor_omega, cmd.pusher_omega[:, None], cmd.surfaces], axis=1)
 
         def deriv(s: np.ndarray, a: np.ndarray, fm_sd: tuple | None = None):

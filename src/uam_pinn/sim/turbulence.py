@@ -13,6 +13,8 @@ References: MIL-F-8785C sec. 3.7 and MIL-HDBK-1797 sec. 4.9.1.4 (Dryden forms).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -224,35 +226,57 @@ class DrydenFilter:
         Returns:
             (n, 3) turbulence velocity (u_g, v_g, w_g) in ft/s, Dryden frame (see class doc).
         """
-        eta = np.asarray(eta, dtype=float)
-        if eta.shape not in ((self.n_runs, NOISE_DIM), (self.n_runs, STATE_DIM)):
-            raise ValueError(f"eta must have shape (n_runs, {NOISE_DIM}) or (n_runs, {STATE_DIM})")
+        return self.advance(eta, self.coefficients(V, h, w20_fps))
+
+    def coefficients(self, V: ArrayLike, h: ArrayLike, w20_fps: ArrayLike) -> DrydenCoefficients:
+        """Output scale and exact one-step transition/noise gains for airspeed V (ft/s),
+        altitude h (ft, up) and W20 (ft/s), each (n,); see ``step``."""
         sigma, length = dryden_parameters(h, w20_fps)
         sigma = np.broadcast_to(sigma, (self.n_runs, 3))
-        out = self._output(sigma)
-
         v = np.maximum(np.asarray(V, dtype=float), self.v_floor_fps)
         d = self.dt * np.broadcast_to(v, (self.n_runs,))[:, None] / length  # dt / T, (n, 3)
         d = np.broadcast_to(d, (self.n_runs, 3))
         a = np.exp(-d)
-        x = 2.0 * d
         # Exact discrete noise covariance for unit-variance states, with r = s / T:
         # Q = 2 int_0^d exp(-2r) [[r^2, r], [r, 1]] dr  ->  entries P(3,2d)/2, P(2,2d)/2, P(1,2d).
-        p1, p2, p3 = _gamma_p123(x)
-        g_u = np.sqrt(p1[:, 0])
-        dvw, avw = d[:, 1:], a[:, 1:]
+        p1, p2, p3 = _gamma_p123(2.0 * d)
+        dvw = d[:, 1:]
         q22, q12, q11 = p1[:, 1:], 0.5 * p2[:, 1:], 0.5 * p3[:, 1:]
         g2 = np.sqrt(q22)
         g1 = q12 / g2  # noise on x1 correlated with x2's noise
-        self._xu = a[:, 0] * self._xu + g_u * eta[:, 0]
-        x1_new = avw * (self._x1 + dvw * self._x2) + g1 * eta[:, 1:3]
+        # Remaining (conditional) variance of x1's noise for the exact update: tiny, ~ d^3 / 6.
+        g1_extra = np.sqrt(np.maximum(q11 - g1**2, 0.0))
+        return DrydenCoefficients(sigma, a[:, 0], np.sqrt(p1[:, 0]), a[:, 1:], dvw, g1, g2,
+                                  g1_extra)
+
+    def advance(self, eta: ArrayLike, c: DrydenCoefficients) -> NDArray:
+        """``step`` with precomputed ``coefficients`` (which a caller may hold over steps)."""
+        eta = np.asarray(eta, dtype=float)
+        if eta.shape not in ((self.n_runs, NOISE_DIM), (self.n_runs, STATE_DIM)):
+            raise ValueError(f"eta must have shape (n_runs, {NOISE_DIM}) or (n_runs, {STATE_DIM})")
+        out = self._output(c.sigma)
+        self._xu = c.a_u * self._xu + c.g_u * eta[:, 0]
+        x1_new = c.a_vw * (self._x1 + c.d_vw * self._x2) + c.g1 * eta[:, 1:3]
         if eta.shape[1] == STATE_DIM:
-            # Remaining (conditional) variance of x1's noise: tiny, ~ d^3 / 6.
-            g1_extra = np.sqrt(np.maximum(q11 - g1**2, 0.0))
-            x1_new += g1_extra * eta[:, 3:5]
-        self._x2 = avw * self._x2 + g2 * eta[:, 1:3]
+            x1_new += c.g1_extra * eta[:, 3:5]
+        self._x2 = c.a_vw * self._x2 + c.g2 * eta[:, 1:3]
         self._x1 = x1_new
         return out
+
+
+class DrydenCoefficients(NamedTuple):
+    """One step's Dryden filter coefficients for n runs (see ``DrydenFilter.coefficients``):
+    output sigma (n, 3) ft/s; u transition a_u and noise gain g_u (n,); v/w transition a_vw,
+    dt/T d_vw, noise gains g1, g2 and the exact update's extra gain g1_extra (n, 2)."""
+
+    sigma: NDArray
+    a_u: NDArray
+    g_u: NDArray
+    a_vw: NDArray
+    d_vw: NDArray
+    g1: NDArray
+    g2: NDArray
+    g1_extra: NDArray
 
 
 def one_minus_cosine_gusts(
