@@ -26,7 +26,7 @@ from uam_pinn.data.filtering import (
     moving_average,
 )
 from uam_pinn.data.scaler import MinMaxScaler
-from uam_pinn.data.schema import SEGMENT_COLUMNS, STATE_DOTS, STATES
+from uam_pinn.data.schema import PARQUET_WRITE_OPTIONS, SEGMENT_COLUMNS, STATE_DOTS, STATES
 from uam_pinn.data.validate import DataError, check_finite, open_segments
 
 NUM_DOTS: tuple[str, ...] = tuple(f"{s}_num" for s in STATE_DOTS)  # x_dot_num, ...
@@ -163,7 +163,7 @@ def pass_one(path: Path, tmp_out: Path, dt: float, cfg: FilterConfig, chunk_segm
                 table = pa.Table.from_pandas(pd.concat(kept, ignore_index=True),
                                              preserve_index=False)
                 if writer is None:
-                    writer = pq.ParquetWriter(tmp_out, table.schema, compression="zstd")
+                    writer = pq.ParquetWriter(tmp_out, table.schema, **PARQUET_WRITE_OPTIONS)
                 writer.write_table(table)
     finally:
         if writer is not None:
@@ -228,7 +228,8 @@ def pass_two(tmp_in: Path, outputs: dict[str, Path], split_of: dict[int, str],
                     continue
                 table = pa.Table.from_pandas(part, preserve_index=False)
                 if name not in writers:
-                    writers[name] = pq.ParquetWriter(outputs[name], table.schema, compression="zstd")
+                    writers[name] = pq.ParquetWriter(outputs[name], table.schema,
+                                                     **PARQUET_WRITE_OPTIONS)
                 writers[name].write_table(table)
                 rows[name] += len(part)
     finally:

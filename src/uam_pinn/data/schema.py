@@ -28,6 +28,13 @@ SEGMENT_COLUMNS: tuple[str, ...] = (
     LABELS + STATES + STATE_DOTS + FORCES_MOMENTS + AIR_DATA + WIND + TURBULENCE + GLITCH
 )
 
+#: How the project writes its Parquet files: zstd, and dictionary encoding only for the
+#: few-valued label columns (on a float column Parquet tries a dictionary, finds none and
+#: falls back, which halves write speed and quarters read speed).
+PARQUET_WRITE_OPTIONS: dict = {"compression": "zstd",
+                               "use_dictionary": ["segment_id", "regime", "turbulence",
+                                                  "reference"]}
+
 UNITS: dict[str, str] = {
     "segment_id": "-", "t": "s", "regime": "-", "turbulence": "-", "reference": "-",
     "x": "ft", "y": "ft", "z": "ft", "u": "ft/s", "v": "ft/s", "w": "ft/s",

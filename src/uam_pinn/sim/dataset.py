@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from uam_pinn.data.schema import (
+    PARQUET_WRITE_OPTIONS,
     OOD_TURBULENCE_LEVEL,
     REFERENCES,
     REGIMES,
@@ -60,10 +61,6 @@ _SCHEMA = pa.schema([(name, _ARROW_TYPES.get(name, pa.float64())) for name in SE
 _LABELS = ("regime", "turbulence", "reference")
 #: Segments per Parquet row group: what a reader holds in memory at once (~170 MB decoded).
 ROW_GROUP_SEGMENTS = 100
-#: Dictionary encoding only for the few-valued columns: on the float columns Parquet tries a
-#: dictionary, finds none and falls back, which halves write speed and quarters read speed.
-PARQUET_OPTIONS = {"compression": "zstd",
-                   "use_dictionary": ["segment_id", "regime", "turbulence", "reference"]}
 
 
 @dataclass(frozen=True)
@@ -304,7 +301,7 @@ def _write_parts(specs: list[RunSpec], params: SimulateParams, seed: int, dt: fl
     result = _simulate(specs, params, seed, dt, progress)
     out = {}
     for stream, (kept, rows, diverged, stats) in _by_stream(specs, result, dt).items():
-        with pq.ParquetWriter(sinks[stream], _SCHEMA, **PARQUET_OPTIONS) as writer:
+        with pq.ParquetWriter(sinks[stream], _SCHEMA, **PARQUET_WRITE_OPTIONS) as writer:
             for table in _tables(kept, result.samples, rows, params, seed, dt):
                 writer.write_table(table, row_group_size=max(table.num_rows, 1))
         out[stream] = (diverged, stats)
@@ -440,11 +437,15 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
                  for c, chunk in enumerate(chunks)]
         bar = tqdm(total=len(chunks) * n_steps, desc=desc, unit="step", unit_scale=True,
                    mininterval=1.0)
-        if params.executor == "ray":
-            results = _run_chunks_on_ray(chunks, params, seed, dt, parts,
-                                         lambda: bar.update(n_steps))
-        else:
-            results = _run_local(chunks, params, seed, dt, parts, workers, bar)
+        try:
+            if params.executor == "ray":
+                results = _run_chunks_on_ray(chunks, params, seed, dt, parts,
+                                             lambda: bar.update(n_steps))
+            else:
+                results = _run_local(chunks, params, seed, dt, parts, workers, bar)
+        except OSError as err:  # a part file could not be written (disk full, permissions)
+            names = ", ".join(str(dest) for _, dest in outputs)
+            raise OutputError(f"cannot write {names}: {err.strerror or err}") from None
         bar.close()
         summary = []
         for specs, dest in outputs:
@@ -462,7 +463,7 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
 def _merge(parts: list[str], tmp_file: Path, dest: Path) -> None:
     """Concatenate part files row group by row group into ``dest`` (atomic replace)."""
     try:
-        with pq.ParquetWriter(tmp_file, _SCHEMA, **PARQUET_OPTIONS) as writer:
+        with pq.ParquetWriter(tmp_file, _SCHEMA, **PARQUET_WRITE_OPTIONS) as writer:
             for part in parts:
                 pf = pq.ParquetFile(part)
                 for g in range(pf.num_row_groups):
