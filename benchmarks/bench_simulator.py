@@ -17,6 +17,7 @@ import argparse
 import datetime as dt_
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -92,10 +93,17 @@ def bench_solve_ivp(n: int, duration: float) -> float:
     return n * duration / total
 
 
-def bench_stage() -> tuple[float, float]:
-    """Wall time (s) and peak summed RSS (GiB) of the default simulate stage."""
+def bench_stage(existing_db: bool = False) -> tuple[float, float]:
+    """Wall time (s) and peak summed RSS (GiB) of the default simulate stage.
+
+    With ``existing_db`` the MLflow DB is created before the clock starts, as it is for every
+    stage run but the first one of a fresh clone (creating it runs migrations for seconds).
+    """
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp}/mlflow.db")
+        if existing_db:
+            subprocess.run([sys.executable, "-c", "import mlflow; mlflow.search_experiments()"],
+                           env=env, check=True, capture_output=True)
         return measure([sys.executable, str(ROOT / "stages/simulate.py"), "--params",
                         str(ROOT / "params.yaml"), "--out-dir", f"{tmp}/raw", "--reports-dir",
                         f"{tmp}/rep"], Path(tmp), env)
@@ -110,8 +118,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "reports/benchmarks.md")
     args = ap.parse_args(argv)
     if args.stage_only:
-        wall, peak = bench_stage()
-        print(f"simulate stage: {wall:.1f} s wall, peak {peak:.2f} GiB")
+        for existing in (False, True):
+            wall, peak = bench_stage(existing)
+            db = "existing" if existing else "fresh"
+            print(f"simulate stage ({db} MLflow DB): {wall:.1f} s wall, peak {peak:.2f} GiB")
         return 0
     n_vec, dur, n_ivp = (6, 2.0, 1) if args.tiny else (500, 10.0, 3)
     vec = bench_vectorised(n_vec, dur)
@@ -127,9 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         f"| ratio (target >= 100x) | {vec / ivp:.0f}x |",
     ]
     if not args.skip_stage and not args.tiny:
-        wall, peak = bench_stage()
-        lines.append(f"| default `simulate` stage (1000 + 100 runs x 80 s), wall (target <= 60 s) | {wall:.1f} s |")
-        lines.append(f"| default `simulate` stage, peak RSS of all its processes (target <= 4 GB) | {peak:.2f} GiB |")
+        for existing, when in ((True, "MLflow DB in place, as for every run but a clone's first"),
+                               (False, "fresh MLflow DB, the first stage run of a new clone")):
+            wall, peak = bench_stage(existing)
+            lines.append(f"| default `simulate` stage (1000 + 100 runs x 80 s), {when}: wall "
+                         f"(target <= 60 s) | {wall:.1f} s |")
+            lines.append(f"| the same, peak RSS of all its processes (target <= 4 GB) | {peak:.2f} GiB |")
     update_section(args.out, "simulator", "\n".join(lines))
     print("\n".join(lines))
     return 0

@@ -538,3 +538,25 @@ def test_density_finite_positive_and_monotone_for_any_altitude(h: float) -> None
     assert math.isfinite(rho) and 0 < rho <= 0.0023769 * (1 + 1e-12)
     assert float(density(torch.tensor(h, dtype=torch.float64))) == pytest.approx(rho, rel=1e-14)
     assert float(density(h + max(1.0, abs(h) * 1e-3))) <= rho
+
+
+@HYP
+@given(st.integers(1, 20_000), st.integers(1, 5000), st.integers(1, 64))
+def test_chunk_bounds_cover_the_runs_in_whole_rounds_of_balanced_chunks(
+        n_runs: int, chunk_size: int, workers: int) -> None:
+    """sim.dataset.chunk_bounds: contiguous cover of 0..n, no chunk above chunk_size, sizes
+    within one run, as few chunks as allowed, and whole rounds of the workers when possible."""
+    from uam_pinn.sim.dataset import chunk_bounds
+
+    bounds = chunk_bounds(n_runs, chunk_size, workers)
+    starts, stops = [a for a, _ in bounds], [b for _, b in bounds]
+    assert starts[0] == 0 and stops[-1] == n_runs and starts[1:] == stops[:-1]
+    sizes = [b - a for a, b in bounds]
+    assert min(sizes) >= 1 and max(sizes) - min(sizes) <= 1
+    assert max(sizes) <= chunk_size
+    least = max(math.ceil(n_runs / chunk_size), workers)  # respects chunk_size, fills workers
+    rounded = math.ceil(least / workers) * workers  # the next whole round, no more
+    if rounded <= n_runs:
+        assert len(bounds) == rounded
+    else:  # fewer runs than that: one run per chunk
+        assert len(bounds) == n_runs
