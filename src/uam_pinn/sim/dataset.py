@@ -27,11 +27,8 @@ import pyarrow.parquet as pq
 from uam_pinn.data.schema import (
     PARQUET_WRITE_OPTIONS,
     OOD_TURBULENCE_LEVEL,
-    REFERENCES,
-    REGIMES,
     SEGMENT_COLUMNS,
     STATES,
-    TURBULENCE_LEVELS,
 )
 from uam_pinn.params import SimulateParams
 from uam_pinn.physics.eom import state_derivative

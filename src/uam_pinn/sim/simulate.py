@@ -40,9 +40,9 @@ from uam_pinn.vehicle import (
 
 #: Steps over which the Dryden filter coefficients (intensity, scale length, L / V time
 #: constants) are held. They follow altitude and airspeed, which change on time scales of
-#: seconds, while the shortest time constant is L / V >= 10 ft / 250 ft/s = 40 ms; a 50 ms hold
-#: changes no statistic measurably, keeps the filter exactly stationary (its unit-variance form
-#: is stationary for any held T), and removes ~10% of a step's cost.
+#: seconds, while the shortest time constant is L / V >= 10 ft / 250 ft/s = 40 ms. A 50 ms hold
+#: keeps the filter exactly stationary (its unit-variance form is stationary for any held T),
+#: moved the data-set statistics in the 4th digit and saves ~5% of a step (measured).
 TURBULENCE_COEFFICIENT_HOLD = 10
 
 #: Steps per block of the per-step inputs (references, turbulence noise); the integrator
@@ -175,8 +175,6 @@ def prepare_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
     and noise, ~0.7 MB per 80 s run).
     """
     n = len(plans)
-    # float32 halves the largest array of a chunk (0.35 GB for 500 runs x 80 s); its 2e-3 ft
-    # resolution at 20,000 ft is far below any tracking error.
     # Steps to prepare: the turbulence noise covers the run (n_steps + 1 samples); a plan's
     # reference may extend further.
     n_t = len(environments[0].turbulence_noise)
@@ -184,6 +182,8 @@ def prepare_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
                                                    for e in environments):
         raise ValueError("every run needs a reference and turbulence noise for all its steps")
     starts = range(0, n_t, BLOCK_STEPS)
+    # float32 halves the largest input of a chunk (0.39 GB for 550 runs x 80 s); its 2e-3 ft
+    # resolution at 20,000 ft is far below any tracking error.
     ref = [np.empty((min(BLOCK_STEPS, n_t - a), n, 11), dtype=np.float32) for a in starts]
     noise = [np.empty((len(r), n, 3), dtype=environments[0].turbulence_noise.dtype) for r in ref]
     for i, (plan, env) in enumerate(zip(plans, environments)):
