@@ -57,7 +57,9 @@ def bench_vectorised(n: int, duration: float) -> float:
     envs = [RunEnvironment(0.0, np.zeros(3), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
                            np.zeros((n_steps + 1, 3), np.float32)) for _ in plans]
     t0 = time.perf_counter()
-    simulate_chunk(LiftCruiseVehicle(), plans, envs, DT, n_steps, 2)
+    # The window spans the whole run: the integrator drops a run once its window has ended,
+    # and every run must be integrated for all of ``duration``, like solve_ivp's.
+    simulate_chunk(LiftCruiseVehicle(), plans, envs, DT, n_steps, n_steps + 1)
     return n * duration / (time.perf_counter() - t0)
 
 
@@ -109,19 +111,41 @@ def bench_stage(existing_db: bool = False) -> tuple[float, float]:
                         f"{tmp}/rep"], Path(tmp), env)
 
 
+def _stage_runs(repeats: int) -> dict[bool, tuple[list[float], list[float]]]:
+    """``repeats`` stage runs per MLflow DB condition, interleaved so that a change in the
+    machine's load falls on both: {existing_db: (walls s, peaks GiB)}."""
+    runs: dict[bool, tuple[list[float], list[float]]] = {True: ([], []), False: ([], [])}
+    for _ in range(repeats):
+        for existing in (True, False):
+            wall, peak = bench_stage(existing)
+            runs[existing][0].append(wall)
+            runs[existing][1].append(peak)
+    return runs
+
+
+def _walls(walls: list[float]) -> str:
+    """'median of n runs (min-max)'."""
+    if len(walls) == 1:
+        return "1 run"
+    return f"median of {len(walls)} runs ({min(walls):.1f}-{max(walls):.1f} s)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--tiny", action="store_true", help="seconds-long smoke version (CI)")
     ap.add_argument("--skip-stage", action="store_true")
     ap.add_argument("--stage-only", action="store_true",
                     help="only the stage wall time / peak memory (keeps the recorded ratio rows)")
+    ap.add_argument("--stage-repeats", type=int, default=3,
+                    help="stage runs per MLflow DB condition (the VM's timing noise is ~8%%)")
     ap.add_argument("--out", type=Path, default=ROOT / "reports/benchmarks.md")
     args = ap.parse_args(argv)
+    if args.stage_repeats < 1:
+        ap.error(f"--stage-repeats must be >= 1, got {args.stage_repeats}")
     if args.stage_only:
-        for existing in (False, True):
-            wall, peak = bench_stage(existing)
+        for existing, (walls, peaks) in _stage_runs(args.stage_repeats).items():
             db = "existing" if existing else "fresh"
-            print(f"simulate stage ({db} MLflow DB): {wall:.1f} s wall, peak {peak:.2f} GiB")
+            print(f"simulate stage ({db} MLflow DB): {_walls(walls)} wall, peak {max(peaks):.2f} GiB")
         return 0
     n_vec, dur, n_ivp = (6, 2.0, 1) if args.tiny else (500, 10.0, 3)
     vec = bench_vectorised(n_vec, dur)
@@ -137,12 +161,13 @@ def main(argv: list[str] | None = None) -> int:
         f"| ratio (target >= 100x) | {vec / ivp:.0f}x |",
     ]
     if not args.skip_stage and not args.tiny:
-        for existing, when in ((True, "MLflow DB in place, as for every run but a clone's first"),
-                               (False, "fresh MLflow DB, the first stage run of a new clone")):
-            wall, peak = bench_stage(existing)
-            lines.append(f"| default `simulate` stage (1000 + 100 runs x 80 s), {when}: wall "
-                         f"(target <= 60 s) | {wall:.1f} s |")
-            lines.append(f"| the same, peak RSS of all its processes (target <= 4 GB) | {peak:.2f} GiB |")
+        when = {True: "MLflow DB in place, as for every run but a clone's first",
+                False: "fresh MLflow DB, the first stage run of a new clone"}
+        for existing, (walls, peaks) in _stage_runs(args.stage_repeats).items():
+            lines.append(f"| default `simulate` stage (1000 + 100 runs x 80 s), {when[existing]}: "
+                         f"wall, {_walls(walls)} (target <= 60 s) | {np.median(walls):.1f} s |")
+            lines.append(f"| the same, largest peak RSS of all its processes (target <= 4 GB) "
+                         f"| {max(peaks):.2f} GiB |")
     update_section(args.out, "simulator", "\n".join(lines))
     print("\n".join(lines))
     return 0

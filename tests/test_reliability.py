@@ -507,7 +507,8 @@ def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[s
     t_end = time.monotonic() + 400
     while time.monotonic() < t_end:
         if proc.poll() is not None:
-            return {"exited": proc.returncode, "seen": seen}
+            ran = None if started is None else time.monotonic() - started
+            return {"exited": proc.returncode, "seen": seen, "target": target, "ran_s": ran}
         running = _stage_of(dvc, stages)
         if running and (not seen or seen[-1] != running):
             seen.append(running)
@@ -543,7 +544,8 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     The kill moment is uniform in [0, 0.8 x the stage's expected seconds] after its process
     appears (expected: its MLflow run time in the smoke pipeline + 0.5 s of start-up). A stage
     that ends before its kill moment is forced to rerun with ``dvc repro -f -s <stage>`` and
-    killed then (the kill copy's dvc.lock keeps its complete entry; dvc status must flag it).
+    killed then, its expected seconds cut to the run that got away (the kill copy's dvc.lock
+    keeps its complete entry; dvc status must flag it).
     DVC leaves the killed process's entries in .dvc/tmp/rwlock; the next run drops those it
     meets ("had been killed. Auto removed it from the lock file"), so no manual step is needed.
     """
@@ -562,6 +564,9 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     killed: dict[str, dict[str, Any]] = {}
     tmp_seen: set[str] = set()
     stale_locks: list[str] = []
+    # Stages killed earlier: stale until a run completes them (a forced ``-s`` run of another
+    # stage leaves them so).
+    stale: set[str] = set()
     t0 = time.monotonic()
 
     for attempt in range(3 * len(stages)):
@@ -570,15 +575,26 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
             break
         lock_before = _lock_stages(root)
         done = [s for s in stages if s in lock_before]
-        # A stage already complete can only be killed again by forcing it to rerun.
+        # A stage already complete can only be killed again by forcing it to rerun, alone;
+        # first a plain run completes any stage killed earlier (the forced one may read its
+        # outputs).
         forced = sorted(todo & set(done))
-        cmd = ["dvc", "repro", "-f", "-s", forced[0]] if forced else ["dvc", "repro"]
+        cmd = ["dvc", "repro", "-f", "-s", forced[0]] if forced and not stale else ["dvc", "repro"]
         before = {s: {rel: md5_file(p) for rel, p in _declared_files(root, dvc_yaml, s).items()}
                   for s in stages}
         res = _kill_during(root, env, cmd, stages, todo, rng, budget, log)
-        assert "exited" not in res, (
-            f"seed {seed}: {' '.join(cmd)} ended ({res}) before a stage of {sorted(todo)} "
-            f"could be killed\n{log.read_text()[-4000:]}")
+        if "exited" in res:
+            assert res["exited"] == 0, (
+                f"seed {seed}: {' '.join(cmd)} failed ({res})\n{log.read_text()[-4000:]}")
+            # The target ended before its kill moment: it ran faster than in the smoke pipeline
+            # (warm caches). The next attempt forces it again, its expected time cut to this run's.
+            if res["target"] is not None and res["ran_s"]:
+                budget[res["target"]] = min(budget[res["target"]], res["ran_s"])
+            if cmd == ["dvc", "repro"]:
+                stale.clear()  # a complete plain run leaves no stage stale
+            print(f"seed {seed} attempt {attempt}: {' '.join(cmd)} ended before the kill "
+                  f"({res}); retrying")
+            continue
         at = res["killed"]
         print(f"seed {seed} kill {attempt}: {' '.join(cmd)}: target {res['target']}, "
               f"{res['planned_s']:.2f} s planned, killed after {res['after_s']:.2f} s while "
@@ -600,6 +616,9 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
             if s == at:  # dvc.lock keeps its last complete run (if any): DVC must see it stale
                 assert s in status, f"{where}: dvc status does not flag the killed stage {s}"
                 continue
+            if s in stale and s in status:  # killed earlier, not rerun since: still stale
+                continue
+            stale.discard(s)  # (rerun since, so it must match dvc.lock like any other stage)
             problems = _lock_matches_workspace(root, s, entry)
             assert not problems, f"{where}: {problems}"
         rwlock = root / ".dvc" / "tmp" / "rwlock"
@@ -610,6 +629,7 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
             tmp_seen |= {rel for rel in _declared_files(root, dvc_yaml, st) if _is_temp(rel)}
         killed_stage = at
         if killed_stage is not None:
+            stale.add(killed_stage)
             killed[killed_stage] = res
             files = _declared_files(root, dvc_yaml, killed_stage)
             for rel, p in files.items():

@@ -39,7 +39,7 @@ from uam_pinn.data.schema import (
 )
 from uam_pinn.params import SimulateParams, parse_params
 from uam_pinn.physics.eom import state_derivative
-from uam_pinn.sim import dataset
+from uam_pinn.sim import dataset, simulate
 from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, RunSpec, run_specs
 from uam_pinn.sim.reference import RunPlan, plan_run
 from uam_pinn.sim.simulate import LOGGED, RunEnvironment, simulate_chunk
@@ -464,6 +464,64 @@ def test_single_run_chunk_same_bytes(clean_run: dict, run1_alone: dict) -> None:
     together = clean_run["table"]
     rows = together.filter(pc.equal(together.column("segment_id"), 1))
     assert rows.equals(run1_alone["table"])
+
+
+def test_dropping_runs_at_their_window_end_leaves_every_window_unchanged() -> None:
+    """The integrator stops a run once its recorded window has ended (``integrate_chunk``).
+
+    The same 30 runs (three regimes x three reference types, turbulence up to severe, mean
+    wind, gusts) recorded once with windows ending at staggered steps, so runs leave the
+    chunk's arrays one by one, and once with a window over the whole run, so none leaves
+    before the end: every staggered window must hold the bytes of the same samples of the
+    whole-run recording. (Catches any change of a run's arithmetic when its neighbours
+    leave, e.g. an array that comes back in another memory layout, whose reductions round
+    differently.)
+    """
+    n_runs, n_steps, window = 30, 1600, 200
+    t = np.arange(n_steps + 1) * DT
+    rng = np.random.default_rng(5)
+    plans, envs = [], []
+    for i in range(n_runs):
+        plans.append(plan_run(np.random.default_rng([11, i]), REGIMES[i % 3],
+                              REFERENCES[(i // 3) % 3], t, window * DT))
+        envs.append(RunEnvironment(
+            rng.uniform(0.0, 45.0 * KT), rng.uniform(-20.0, 20.0, 3) * np.array([1, 1, 0]),
+            rng.uniform(0.0, 6.0, 2), rng.uniform(1.0, 3.0, 2), rng.uniform(-8.0, 8.0, (2, 3)),
+            rng.standard_normal((n_steps + 1, 3)), rng.standard_normal(5)))
+    starts = rng.integers(0, n_steps - window + 2, n_runs)
+    staggered = simulate_chunk(VEHICLE, [dataclasses.replace(p, window_start_s=k * DT)
+                                         for p, k in zip(plans, starts)],
+                               envs, DT, n_steps, window)
+    whole = simulate_chunk(VEHICLE, [dataclasses.replace(p, window_start_s=0.0) for p in plans],
+                           envs, DT, n_steps, n_steps + 1)
+    assert len(set(starts)) > 20  # the runs really leave at different steps
+    assert not whole.diverged.any()
+    for i, k in enumerate(starts):
+        assert np.array_equal(staggered.samples[i], whole.samples[i, k:k + window]), i
+    assert not staggered.diverged.any()
+
+
+def test_dropped_runs_leave_the_others_arrays_in_their_memory_layout() -> None:
+    """What the test above cannot show at its size: numpy sums a row of a C-ordered and of a
+    Fortran-ordered (n, 8) array in different orders (the controller's mean rotor speed), so an
+    array that changed layout when runs leave would change the survivors' round-off. Before the
+    layout was kept, that changed 89 of the 1000 default training segments (by up to 9e-11,
+    grown from one rounding), but none of the runs above; so each kept array is checked here
+    directly."""
+    rng = np.random.default_rng(0)
+    n = 7
+    arrays = [np.arange(n), np.asfortranarray(rng.standard_normal((n, 12))),
+              rng.standard_normal((n, 12)), rng.standard_normal(n), rng.standard_normal((n, 3)),
+              rng.standard_normal((n, 2)), rng.standard_normal((n, 2)),
+              rng.standard_normal((n, 2, 3)), np.arange(n), np.arange(n) + 10]
+    mask = np.array([True, False, True, True, False, True, True])
+    kept = simulate._Live(*arrays).keep(mask)
+    for field, before in zip(dataclasses.fields(kept), arrays):
+        after = getattr(kept, field.name)
+        np.testing.assert_array_equal(after, before[mask])
+        assert after.flags.c_contiguous == before.flags.c_contiguous, field.name
+        assert after.flags.f_contiguous == before.flags.f_contiguous, field.name
+    assert kept.state.flags.f_contiguous and kept.act.flags.c_contiguous
 
 
 # --------------------------------------------------------------------- 7. quotas and OOD runs

@@ -121,6 +121,10 @@ class CascadeController:
         inertia = np.asarray(vehicle.body.inertia)
         self._inertia = inertia
 
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the runs where the boolean ``mask`` (n,) is True (their integrals unchanged)."""
+        self.integral = self.integral[mask]
+
     def __call__(self, state: np.ndarray, air: AirData, effectors: Effectors,
                  ref: ReferenceSample, dcm: list | None = None) -> Effectors:
         """Effector commands (saturated, before actuator lag) for the current state.

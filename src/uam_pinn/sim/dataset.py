@@ -22,6 +22,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from uam_pinn.data.schema import (
@@ -287,21 +288,25 @@ def chunk_bounds(n_runs: int, chunk_size: int, workers: int) -> list[tuple[int, 
     return list(zip(edges[:-1], edges[1:]))
 
 
-#: What a chunk returns per stream: (part file path or Parquet bytes, diverged run indices,
-#: consistency statistics).
+#: What a chunk returns per stream: (part file path or the part's bytes, diverged run indices,
+#: consistency statistics). Parts are uncompressed Arrow IPC files, one record batch per row
+#: group of the final Parquet file: 2-5x cheaper to write and read back than Parquet parts,
+#: and the merge encodes each batch once (measured: part write 0.3 vs 1.9 s, merge 2.2 vs
+#: 3.5 s per 550 runs).
 ChunkOut = dict[int, tuple["str | pa.Buffer", list[int], dict[str, np.ndarray]]]
 
 
 def _write_parts(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
                  sinks: dict[int, "str | pa.BufferOutputStream"], progress: Callable[[int], None] | None
                  ) -> dict[int, tuple[list[int], dict[str, np.ndarray]]]:
-    """Simulate one chunk and write each stream's segments to its sink (path or buffer)."""
+    """Simulate one chunk and write each stream's segments to its sink (path or buffer) as an
+    Arrow IPC file, one record batch per future row group."""
     result = _simulate(specs, params, seed, dt, progress)
     out = {}
     for stream, (kept, rows, diverged, stats) in _by_stream(specs, result, dt).items():
-        with pq.ParquetWriter(sinks[stream], _SCHEMA, **PARQUET_WRITE_OPTIONS) as writer:
+        with ipc.new_file(sinks[stream], _SCHEMA) as writer:
             for table in _tables(kept, result.samples, rows, params, seed, dt):
-                writer.write_table(table, row_group_size=max(table.num_rows, 1))
+                writer.write_table(table)  # one record batch: each column is one array
         out[stream] = (diverged, stats)
     return out
 
@@ -312,8 +317,8 @@ def _run_chunk(specs: list[RunSpec], params: SimulateParams, seed: int, dt: floa
     return {s: (part_paths[s], div, stats) for s, (div, stats) in done.items()}
 
 
-def _chunk_parquet(args: tuple) -> ChunkOut:
-    """Ray task: one chunk as Parquet bytes per stream (the bytes ``_run_chunk`` writes)."""
+def _chunk_bytes(args: tuple) -> ChunkOut:
+    """Ray task: one chunk's part file bytes per stream (the bytes ``_run_chunk`` writes)."""
     specs, params, seed, dt = args
     sinks = {s: pa.BufferOutputStream() for s in {spec.stream for spec in specs}}
     done = _write_parts(specs, params, seed, dt, sinks, None)
@@ -331,7 +336,7 @@ def _run_chunks_on_ray(chunks: list[list[RunSpec]], params: SimulateParams, seed
             Path(parts[c][stream]).write_bytes(memoryview(data))
         done()
 
-    results = map_tasks(_chunk_parquet, [(chunk, params, seed, dt) for chunk in chunks],
+    results = map_tasks(_chunk_bytes, [(chunk, params, seed, dt) for chunk in chunks],
                         address=params.ray_address, key="simulate.executor",
                         num_cpus=params.ray_cpus_per_chunk, on_result=arrived)
     return [{s: (parts[c][s], div, stats) for s, (_, div, stats) in result.items()}
@@ -396,7 +401,8 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
     All runs share one set of chunks (``chunk_bounds``), so a small file (the OOD set) does not
     get a poorly filled chunk of its own; chunks run on ``workers`` processes, or as Ray tasks
     when ``params.executor`` is 'ray'. Each chunk writes one part file per output it holds runs
-    of, and each output is merged from its parts in run order.
+    of (Arrow IPC, see ``ChunkOut``), and each output is merged from its parts in run order
+    into Parquet.
 
     Args:
         outputs: (runs, destination) per file; the runs of one file share one stream.
@@ -431,7 +437,7 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
                                                          dir=dest.parent))
         except OSError as err:
             raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
-        parts = [{s: str(tmp_dirs[s] / f"part{c:05d}.parquet") for s in {x.stream for x in chunk}}
+        parts = [{s: str(tmp_dirs[s] / f"part{c:05d}.arrow") for s in {x.stream for x in chunk}}
                  for c, chunk in enumerate(chunks)]
         bar = tqdm(total=len(chunks) * n_steps, desc=desc, unit="step", unit_scale=True,
                    mininterval=1.0)
@@ -459,14 +465,16 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
 
 
 def _merge(parts: list[str], tmp_file: Path, dest: Path) -> None:
-    """Concatenate part files row group by row group into ``dest`` (atomic replace)."""
+    """Concatenate the Arrow IPC part files into the Parquet file ``dest``, one row group per
+    record batch (atomic replace)."""
     try:
         with pq.ParquetWriter(tmp_file, _SCHEMA, **PARQUET_WRITE_OPTIONS) as writer:
             for part in parts:
-                pf = pq.ParquetFile(part)
-                for g in range(pf.num_row_groups):
-                    group = pf.read_row_group(g)
-                    writer.write_table(group, row_group_size=max(group.num_rows, 1))
+                with pa.memory_map(part) as source:
+                    reader = ipc.open_file(source)
+                    for b in range(reader.num_record_batches):
+                        batch = reader.get_batch(b)
+                        writer.write_batch(batch, row_group_size=max(batch.num_rows, 1))
         os.replace(tmp_file, dest)
     except OSError as err:
         raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None

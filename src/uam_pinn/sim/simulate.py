@@ -12,13 +12,17 @@ What is logged at each sample t_k is the state s_k, the forces and moments F_k t
 EoM(s_k, F_k). This is the first RK4 stage evaluation itself, so the recorded derivatives satisfy
 the equations of motion exactly on the recorded data.
 
+A run is integrated only until its recorded window ends (a mean 58 of the 80 s in the default
+data set): what comes after is neither recorded nor checked, so the run is dropped from the
+chunk's arrays there, which leaves the recorded bytes unchanged.
+
 Every random number of a run comes from generators seeded by (seed, stream, run index), so a
 run's data do not depend on how runs are chunked or which process simulates them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -27,7 +31,12 @@ from uam_pinn.physics.eom import state_derivative
 from uam_pinn.physics.frames import dcm_from_trig, euler_trig, ned_to_body, rotate_ned_to_body
 from uam_pinn.sim.controller import CascadeController, ReferenceSample
 from uam_pinn.sim.reference import RunPlan, build_reference
-from uam_pinn.sim.turbulence import STATE_DIM, DrydenFilter, one_minus_cosine_gusts
+from uam_pinn.sim.turbulence import (
+    STATE_DIM,
+    DrydenCoefficients,
+    DrydenFilter,
+    one_minus_cosine_gusts,
+)
 from uam_pinn.vehicle import (
     KT_TO_FPS,
     Effectors,
@@ -236,45 +245,67 @@ def simulate_chunk(vehicle: LiftCruiseVehicle, plans: list[RunPlan],
 
 def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, n_steps: int,
                     window_samples: int, progress=None) -> ChunkResult:
-    """Integrate a prepared chunk (see ``simulate_chunk`` for the arguments)."""
+    """Integrate a prepared chunk (see ``simulate_chunk`` for the arguments).
+
+    A run is integrated only up to the end of its recorded window: nothing after it is
+    recorded or checked, so the runs whose windows have ended are dropped from the arrays
+    (``_Live.keep``) and the loop stops when none is left. Every operation on a run's row is
+    elementwise or a row of a BLAS product, so a run's numbers do not depend on which other
+    runs share its arrays (``test_single_run_chunk_same_bytes``).
+    """
     n = len(inputs.k0)
     if sum(len(b) for b in inputs.ref if b is not None) < n_steps + 1:
         raise ValueError(f"the chunk's inputs cover fewer than the {n_steps + 1} steps asked for")
+    k0 = inputs.k0
+    if np.any(k0 + window_samples - 1 > n_steps) or np.any(k0 < 0):
+        raise ValueError("a recorded window extends past the end of its run")
     ref_blocks, noise_blocks = inputs.ref, inputs.noise
-    w20, wind_mean, k0 = inputs.w20, inputs.wind_mean, inputs.k0
-    g_start, g_dur, g_amp = inputs.gust_start, inputs.gust_duration, inputs.gust_amplitude
-    state = inputs.state0
     dryden = DrydenFilter(n, dt)
     dryden.reset(inputs.turbulence_init)
     controller = CascadeController(vehicle, n, dt)
-
-    if np.any(k0 + window_samples - 1 > n_steps) or np.any(k0 < 0):
-        raise ValueError("a recorded window extends past the end of its run")
+    # Column-contiguous (Fortran-order) state arrays: every model function reads columns.
+    live = _Live(np.arange(n), np.asfortranarray(inputs.state0), np.asfortranarray(inputs.act0),
+                 inputs.w20, inputs.wind_mean, inputs.gust_start, inputs.gust_duration,
+                 inputs.gust_amplitude, k0, k0 + window_samples)
     # Every run records every sample of its window (checked above), so ``out`` needs no
     # filling; its pages become resident only as the windows are written.
     out = np.empty((n, window_samples, len(LOGGED)))
     diverged = np.zeros(n, dtype=bool)
-    rows = np.arange(n)
     tau = np.concatenate([np.full(8, vehicle.tau_rotor), [vehicle.tau_pusher],
                           np.full(3, vehicle.tau_surface)])
     body = vehicle.body
-    airspeed = np.hypot(np.hypot(state[:, 3], state[:, 4]), state[:, 5])
+    airspeed = np.hypot(np.hypot(live.state[:, 3], live.state[:, 4]), live.state[:, 5])
+    turb_coeff = None
 
     def split(act: np.ndarray) -> Effectors:
         return Effectors(act[:, 0:8], act[:, 8], act[:, 9:12])
 
-    # Column-contiguous (Fortran-order) state arrays: every model function reads columns.
-    state = np.asfortranarray(state)
-    act = np.asfortranarray(inputs.act0)
     for k in range(n_steps + 1):
         t = k * dt
+        ended = live.end <= k
+        if np.any(ended):  # these runs' windows are complete: stop integrating them
+            keep = ~ended
+            live = live.keep(keep)
+            dryden.keep(keep)
+            controller.keep(keep)
+            airspeed = airspeed[keep]
+            if turb_coeff is not None:
+                turb_coeff = DrydenCoefficients(*(c[keep] for c in turb_coeff))
+            if len(live.rows) == 0:
+                if progress is not None:
+                    progress(n_steps - k)
+                break
+        state, act = live.state, live.act
         if k % TURBULENCE_COEFFICIENT_HOLD == 0:
-            turb_coeff = dryden.coefficients(airspeed, -state[:, 2], w20)
+            turb_coeff = dryden.coefficients(airspeed, -state[:, 2], live.w20)
         block, offset = divmod(k, BLOCK_STEPS)
         if offset == 0 and block > 0:  # release the blocks already integrated
             ref_blocks[block - 1] = noise_blocks[block - 1] = None
-        turb = dryden.advance(noise_blocks[block][offset], turb_coeff)
-        wind_ned = wind_mean + one_minus_cosine_gusts(t, g_start, g_dur, g_amp)
+        full = len(live.rows) == n  # no run dropped yet: no row selection needed
+        noise = noise_blocks[block][offset]
+        turb = dryden.advance(noise if full else noise[live.rows], turb_coeff)
+        wind_ned = live.wind_mean + one_minus_cosine_gusts(t, live.gust_start, live.gust_duration,
+                                                           live.gust_amplitude)
 
         # The air-mass velocity in body axes is held over the step like the turbulence (the
         # attitude changes by < 0.01 rad in 5 ms), which saves a rotation per RK4 stage.
@@ -287,16 +318,17 @@ def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, 
         fm, air = forces_moments(vehicle, state, wind_b, eff)
         sdot = state_derivative(state, fm, body, trig)
         airspeed = air.airspeed
-        rec = (k >= k0) & (k < k0 + window_samples)
+        rec = k >= live.k0  # runs past their window's end were dropped above
         if np.any(rec):
-            r = rows[rec]
-            out[r, k - k0[rec]] = np.concatenate(
+            r = np.flatnonzero(rec)
+            out[live.rows[r], k - live.k0[r]] = np.concatenate(
                 [state[r], sdot[r], fm[r], air.airspeed[r, None], air.alpha[r, None],
                  air.beta[r, None], wind_ned[r], turb[r]], axis=1)
-        diverged |= _diverged(state) & (k < k0 + window_samples)
+        diverged[live.rows] |= _diverged(state)
         if k == n_steps:
             break
-        refk = ref_blocks[block][offset].astype(np.float64)
+        refk = ref_blocks[block][offset]
+        refk = (refk if full else refk[live.rows]).astype(np.float64)
         cmd = controller(state, air, eff, ReferenceSample(refk[:, 0:3], refk[:, 3:6], refk[:, 6:9],
                                                           refk[:, 9], refk[:, 10]), dcm)
         cmd_act = np.concatenate([cmd.rotor_omega, cmd.pusher_omega[:, None], cmd.surfaces], axis=1)
@@ -313,8 +345,37 @@ def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, 
         k2s, k2a = deriv(state + 0.5 * dt * k1s, act + 0.5 * dt * k1a)
         k3s, k3a = deriv(state + 0.5 * dt * k2s, act + 0.5 * dt * k2a)
         k4s, k4a = deriv(state + dt * k3s, act + dt * k3a)
-        state = state + dt / 6.0 * (k1s + 2 * k2s + 2 * k3s + k4s)
-        act = act + dt / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
+        live.state = state + dt / 6.0 * (k1s + 2 * k2s + 2 * k3s + k4s)
+        live.act = act + dt / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
         if progress is not None:
             progress(1)
     return ChunkResult(out, diverged)
+
+
+@dataclass
+class _Live:
+    """Per-run arrays of the runs still being integrated; ``rows`` are their rows in the chunk."""
+
+    rows: np.ndarray
+    state: np.ndarray
+    act: np.ndarray
+    w20: np.ndarray
+    wind_mean: np.ndarray
+    gust_start: np.ndarray
+    gust_duration: np.ndarray
+    gust_amplitude: np.ndarray
+    k0: np.ndarray
+    end: np.ndarray
+
+    def keep(self, mask: np.ndarray) -> "_Live":
+        """The runs where ``mask`` is True, each array in its memory layout (C or Fortran):
+        numpy's reductions (e.g. the controller's mean rotor speed) sum in a different order,
+        and so round differently, on the two layouts."""
+        return _Live(*(_rows(getattr(self, f.name), mask) for f in fields(self)))
+
+
+def _rows(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``x[mask]`` in the memory layout of ``x``."""
+    picked = x[mask]
+    fortran = x.ndim > 1 and x.flags.f_contiguous and not x.flags.c_contiguous
+    return np.asfortranarray(picked) if fortran else np.ascontiguousarray(picked)

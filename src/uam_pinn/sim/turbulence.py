@@ -204,6 +204,11 @@ class DrydenFilter:
         self._x2[:] = z[:, 1:3]
         self._x1[:] = 0.5 * (z[:, 1:3] + z[:, 3:5])
 
+    def keep(self, mask: NDArray) -> None:
+        """Keep only the runs where the boolean ``mask`` (n,) is True (their states unchanged)."""
+        self._xu, self._x1, self._x2 = self._xu[mask], self._x1[mask], self._x2[mask]
+        self.n_runs = len(self._xu)
+
     def _output(self, sigma: NDArray) -> NDArray:
         """Turbulence (n, 3) in ft/s from the current state, scaled by sigma (n, 3)."""
         y_vw = ((1.0 - _SQRT3) * self._x1 + _SQRT3 * self._x2) / np.sqrt(2.0)
