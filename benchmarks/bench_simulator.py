@@ -118,6 +118,8 @@ def _stage_runs(repeats: int) -> dict[bool, tuple[list[float], list[float]]]:
     for _ in range(repeats):
         for existing in (True, False):
             wall, peak = bench_stage(existing)
+            print(f"simulate stage, {'existing' if existing else 'fresh'} MLflow DB: "
+                  f"{wall:.1f} s, {peak:.2f} GiB", flush=True)
             runs[existing][0].append(wall)
             runs[existing][1].append(peak)
     return runs

@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -206,6 +207,37 @@ def test_ensure_experiment_concurrent(tmp_path: Path) -> None:
     assert ensure_experiment(tmp_path) == ids.pop()
     exps = _client(tmp_path).search_experiments(filter_string=f"name = '{EXPERIMENT_NAME}'")
     assert len(exps) == 1
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.4])
+def test_a_kill_while_the_db_is_created_leaves_a_usable_db(tmp_path: Path, delay_s: float) -> None:
+    """SIGKILL of the first process to touch a fresh DB while MLflow migrates it (~2 s): the
+    next process must still get a working DB (a half-migrated SQLite file fails every later
+    open with "table _alembic_tmp_experiments already exists"). The kill comes ``delay_s``
+    after the first file named like the DB appears in its folder."""
+    code = "import sys; from uam_pinn.tracking import ensure_experiment as e; print(e(sys.argv[1]))"
+    env = {k: v for k, v in os.environ.items() if k not in _ENV_VARS}
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not any(p.name.startswith("mlflow.db") and not p.name.endswith(".lock")
+                  for p in tmp_path.iterdir()):
+        assert proc.poll() is None, "the process ended before it created any DB file"
+        assert time.monotonic() < deadline, "no DB file within 60 s"
+        time.sleep(0.01)
+    time.sleep(delay_s)
+    proc.kill()
+    proc.wait(timeout=30)
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path)], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    client = _client(tmp_path)
+    exp_id = done.stdout.strip().splitlines()[-1]
+    run = client.create_run(exp_id)
+    client.log_metric(run.info.run_id, "x", 1.0)
+    assert client.get_run(run.info.run_id).data.metrics == {"x": 1.0}
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("mlflow.db")) in (
+        ["mlflow.db", "mlflow.db.lock"], ["mlflow.db", "mlflow.db-journal", "mlflow.db.lock"])
 
 
 # ------------------------------------------------------------ dep hashes vs dvc.lock

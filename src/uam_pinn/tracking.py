@@ -170,6 +170,22 @@ def _db_lock(db: Path | None) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _create_db(db: Path) -> None:
+    """Creates the SQLite DB with MLflow's schema under a temporary name, then renames it into
+    place (call with the DB lock held). A process killed during the migrations (seconds, on
+    the first stage of a fresh clone) so leaves no half-migrated DB, which MLflow could never
+    open again ("table _alembic_tmp_experiments already exists"), only a temporary file that
+    the next creation removes."""
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore  # lazy, as _client
+
+    for stale in db.parent.glob(f"{db.name}.creating-*"):  # left by a killed creator
+        stale.unlink(missing_ok=True)
+    tmp = db.with_name(f"{db.name}.creating-{os.getpid()}")
+    store = SqlAlchemyStore(f"sqlite:///{tmp}", (db.parent / ARTIFACTS_DIRNAME).as_uri())
+    store.engine.dispose()
+    os.replace(tmp, db)
+
+
 def _client(uri: str) -> MlflowClient:
     from mlflow.tracking import MlflowClient  # lazy: ~1.4 s import
 
@@ -196,6 +212,8 @@ def ensure_experiment(
         return _experiment_ids[uri]
     db = _sqlite_path(uri)
     with _db_lock(db):
+        if db is not None and db.name != ":memory:" and not db.exists():
+            _create_db(db)
         client = _client(uri)
 
         def get_or_create() -> str:

@@ -177,13 +177,15 @@ def _tables(specs: list[RunSpec], samples: np.ndarray, rows: np.ndarray, params:
         stop = min(start + ROW_GROUP_SEGMENTS, len(specs))
         group = specs[start:stop]
         # (variable, run, sample) copy: each logged column of the row group is then one
-        # contiguous array, with no per-run pieces to concatenate.
-        cols = np.ascontiguousarray(samples[rows[start:stop]].transpose(2, 0, 1))
+        # contiguous array, with no per-run pieces to concatenate. Transposed run by run, the
+        # source stays in cache (3x faster than one transposing copy of the group).
+        cols = np.empty((samples.shape[2], len(group), window))
         flags, glitch_states = [], []
         for j, spec in enumerate(group):
+            run = samples[rows[start + j]]
+            cols[:, j] = run.T
             states, flagged, glitch_state = _corrupt(
-                np.random.default_rng([seed, spec.stream, spec.index, 1]),
-                samples[rows[start + j], :, :12], params)
+                np.random.default_rng([seed, spec.stream, spec.index, 1]), run[:, :12], params)
             cols[:12, j] = states.T  # the recorded (noisy) states replace the clean ones
             flags.append(flagged)
             glitch_states.append(glitch_state)
@@ -326,21 +328,20 @@ def _chunk_bytes(args: tuple) -> ChunkOut:
 
 
 def _run_chunks_on_ray(chunks: list[list[RunSpec]], params: SimulateParams, seed: int,
-                       dt: float, parts: list[dict[int, str]], done: Callable[[], None]
-                       ) -> list[ChunkOut]:
-    """The chunks as Ray tasks; each chunk's bytes are written to its part files on arrival."""
+                       dt: float, parts: list[dict[int, str]],
+                       on_chunk: Callable[[int, ChunkOut], None]) -> None:
+    """The chunks as Ray tasks; each chunk's bytes are written to its part files on arrival
+    and handed to ``on_chunk``."""
     from uam_pinn.ray_tasks import map_tasks
 
     def arrived(c: int, result: ChunkOut) -> None:
         for stream, (data, _, _) in result.items():
             Path(parts[c][stream]).write_bytes(memoryview(data))
-        done()
+        on_chunk(c, {s: (parts[c][s], div, stats) for s, (_, div, stats) in result.items()})
 
-    results = map_tasks(_chunk_bytes, [(chunk, params, seed, dt) for chunk in chunks],
-                        address=params.ray_address, key="simulate.executor",
-                        num_cpus=params.ray_cpus_per_chunk, on_result=arrived)
-    return [{s: (parts[c][s], div, stats) for s, (_, div, stats) in result.items()}
-            for c, result in enumerate(results)]
+    map_tasks(_chunk_bytes, [(chunk, params, seed, dt) for chunk in chunks],
+              address=params.ray_address, key="simulate.executor",
+              num_cpus=params.ray_cpus_per_chunk, on_result=arrived)
 
 
 _PROGRESS_QUEUE = None  # set in each pool worker by ``_init_worker``
@@ -364,11 +365,14 @@ def _worker(args: tuple) -> ChunkOut:
 
 
 def _run_local(chunks: list[list[RunSpec]], params: SimulateParams, seed: int, dt: float,
-               parts: list[dict[int, str]], workers: int, bar) -> list[ChunkOut]:
-    """The chunks in this process (one worker) or on a process pool, with a shared progress bar."""
+               parts: list[dict[int, str]], workers: int, bar,
+               on_chunk: Callable[[int, ChunkOut], None]) -> None:
+    """The chunks in this process (one worker) or on a process pool, with a shared progress
+    bar; each chunk's result goes to ``on_chunk`` as soon as it and those before it are done."""
     if workers <= 1 or len(chunks) == 1:
-        return [_run_chunk(chunk, params, seed, dt, parts[c], bar.update)
-                for c, chunk in enumerate(chunks)]
+        for c, chunk in enumerate(chunks):
+            on_chunk(c, _run_chunk(chunk, params, seed, dt, parts[c], bar.update))
+        return
     # A plain queue handed to the workers at start-up (a Manager would add a server process).
     progress_queue = multiprocessing.get_context().Queue()
     stop = threading.Event()
@@ -386,7 +390,8 @@ def _run_local(chunks: list[list[RunSpec]], params: SimulateParams, seed: int, d
     try:
         with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), initializer=_init_worker,
                                  initargs=(progress_queue,)) as pool:
-            return list(pool.map(_worker, jobs))
+            for c, result in enumerate(pool.map(_worker, jobs)):  # in chunk order
+                on_chunk(c, result)
     finally:
         stop.set()
         pumper.join()
@@ -401,8 +406,8 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
     All runs share one set of chunks (``chunk_bounds``), so a small file (the OOD set) does not
     get a poorly filled chunk of its own; chunks run on ``workers`` processes, or as Ray tasks
     when ``params.executor`` is 'ray'. Each chunk writes one part file per output it holds runs
-    of (Arrow IPC, see ``ChunkOut``), and each output is merged from its parts in run order
-    into Parquet.
+    of (Arrow IPC, see ``ChunkOut``), and the parts are appended to each output's Parquet file
+    in run order as the chunks finish (``_Merger``); the files replace ``dest`` at the end.
 
     Args:
         outputs: (runs, destination) per file; the runs of one file share one stream.
@@ -441,21 +446,26 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
                  for c, chunk in enumerate(chunks)]
         bar = tqdm(total=len(chunks) * n_steps, desc=desc, unit="step", unit_scale=True,
                    mininterval=1.0)
+        merged = {s: tmp_dirs[s] / "merged.parquet" for s in dest_of}
         try:
-            if params.executor == "ray":
-                results = _run_chunks_on_ray(chunks, params, seed, dt, parts,
-                                             lambda: bar.update(n_steps))
-            else:
-                results = _run_local(chunks, params, seed, dt, parts, workers, bar)
-        except OSError as err:  # a part file could not be written (disk full, permissions)
+            with _Merger(merged) as merger:
+                if params.executor == "ray":
+                    def on_chunk(c: int, result: ChunkOut) -> None:
+                        bar.update(n_steps)
+                        merger.add(c, result)
+
+                    _run_chunks_on_ray(chunks, params, seed, dt, parts, on_chunk)
+                else:
+                    _run_local(chunks, params, seed, dt, parts, workers, bar, merger.add)
+            for stream, dest in dest_of.items():
+                os.replace(merged[stream], dest)
+        except OSError as err:  # a part or output file could not be written (disk full, ...)
             names = ", ".join(str(dest) for _, dest in outputs)
             raise OutputError(f"cannot write {names}: {err.strerror or err}") from None
         bar.close()
         summary = []
-        for specs, dest in outputs:
-            stream = specs[0].stream
-            mine = [r[stream] for r in results if stream in r]
-            _merge([path for path, _, _ in mine], tmp_dirs[stream] / "merged.parquet", dest)
+        for specs, _ in outputs:
+            mine = [r[specs[0].stream] for r in merger.results if specs[0].stream in r]
             summary.append(([d for _, div, _ in mine for d in div],
                             consistency_metrics([st for _, _, st in mine])))
         return summary
@@ -464,20 +474,44 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
             shutil.rmtree(tmp_dir, ignore_errors=True)
 
 
-def _merge(parts: list[str], tmp_file: Path, dest: Path) -> None:
-    """Concatenate the Arrow IPC part files into the Parquet file ``dest``, one row group per
-    record batch (atomic replace)."""
-    try:
-        with pq.ParquetWriter(tmp_file, _SCHEMA, **PARQUET_WRITE_OPTIONS) as writer:
-            for part in parts:
+class _Merger:
+    """Appends the chunks' Arrow IPC parts to each output's Parquet file, in chunk order, as
+    the chunks finish: the first chunk's rows are encoded while the last chunk still builds
+    its tables. One row group per record batch; a part is deleted once appended.
+
+    Args:
+        files: output file per stream (temporary names; the caller moves them into place).
+    """
+
+    def __init__(self, files: dict[int, Path]) -> None:
+        self._files = files
+        self._writers: dict[int, pq.ParquetWriter] = {}
+        self._waiting: dict[int, ChunkOut] = {}
+        self.results: list[ChunkOut] = []  # the chunks' results, in chunk order
+
+    def __enter__(self) -> "_Merger":
+        for stream, path in self._files.items():
+            self._writers[stream] = pq.ParquetWriter(path, _SCHEMA, **PARQUET_WRITE_OPTIONS)
+        return self
+
+    def add(self, c: int, result: ChunkOut) -> None:
+        """Chunk ``c`` is done; append it and any waiting chunks that now follow in order."""
+        self._waiting[c] = result
+        while len(self.results) in self._waiting:
+            ready = self._waiting.pop(len(self.results))
+            for stream, (part, _, _) in ready.items():
                 with pa.memory_map(part) as source:
                     reader = ipc.open_file(source)
                     for b in range(reader.num_record_batches):
                         batch = reader.get_batch(b)
-                        writer.write_batch(batch, row_group_size=max(batch.num_rows, 1))
-        os.replace(tmp_file, dest)
-    except OSError as err:
-        raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
+                        self._writers[stream].write_batch(batch,
+                                                          row_group_size=max(batch.num_rows, 1))
+                os.remove(part)
+            self.results.append(ready)
+
+    def __exit__(self, *exc) -> None:
+        for writer in self._writers.values():
+            writer.close()
 
 
 def write_dataset(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
