@@ -195,7 +195,7 @@ def _cruise(rng: np.random.Generator, t: np.ndarray, kind: str, seg: float) -> R
     elif kind == "sinusoid":
         period = rng.uniform(20.0, 40.0)
         amp = rng.uniform(0.2, 0.8) * rate_max * period / (2 * np.pi)
-        phase = rng.uniform(0, 2 * np.pi)
+        rng.uniform(0, 2 * np.pi)  # an unused phase draw, kept: later draws (the data) stay put
         w = 2 * np.pi / period
         # 1 - cos forms start with zero rate, i.e. from the level, straight trim.
         psi = psi0 + amp * (1.0 - np.cos(w * t)) * rng.choice([-1.0, 1.0])
