@@ -28,15 +28,19 @@ stages:
     cmd: python stages/simulate.py --params params.yaml --out-dir data/raw --reports-dir reports
     deps:
       - stages/simulate.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/training/options.py
       - src/uam_pinn/sim
       - src/uam_pinn/physics
-      - src/uam_pinn/vehicle.py
       - src/uam_pinn/data/schema.py
-      - src/uam_pinn/params.py
+      - src/uam_pinn/pipeline/sim_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/reporting/plots.py
+      - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
-      - src/uam_pinn/plots.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
     params:
       - base
       - simulate
@@ -60,13 +64,16 @@ stages:
     cmd: python stages/preprocess.py --params params.yaml --raw-dir data/raw --out-dir data/processed --reports-dir reports
     deps:
       - stages/preprocess.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/data
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
       - data/raw/segments.parquet
       - data/raw/ood.parquet
-      - src/uam_pinn/data
-      - src/uam_pinn/params.py
-      - src/uam_pinn/io.py
     params:
       - base
       - preprocess
@@ -92,21 +99,23 @@ stages:
     cmd: python stages/train_pinn.py --params params.yaml --data-dir data/processed --out-dir models/pinn --reports-dir reports
     deps:
       - stages/train_pinn.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/training
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/reporting/figures.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
       - data/processed/train.parquet
       - data/processed/scaler.json
-      - src/uam_pinn/models/ensemble.py
-      - src/uam_pinn/models/pinn.py
-      - src/uam_pinn/models/training.py
-      - src/uam_pinn/models/store.py
-      - src/uam_pinn/models/fit.py
-      - src/uam_pinn/physics
-      - src/uam_pinn/vehicle.py
-      - src/uam_pinn/data
-      - src/uam_pinn/params.py
-      - src/uam_pinn/io.py
-      - src/uam_pinn/plots.py
     params:
       - base
       - model
@@ -127,16 +136,22 @@ stages:
     cmd: python stages/train_baselines.py --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
     deps:
       - stages/train_baselines.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
-      - data/processed/train.parquet
-      - data/processed/scaler.json
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/training
       - src/uam_pinn/models
       - src/uam_pinn/physics
-      - src/uam_pinn/vehicle.py
-      - src/uam_pinn/data
-      - src/uam_pinn/params.py
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - data/processed/train.parquet
+      - data/processed/scaler.json
     params:
       - base
       - model
@@ -158,24 +173,28 @@ stages:
     cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
     deps:
       - stages/evaluate.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/evaluation
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/scaler.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/reporting/evaluation.py
+      - src/uam_pinn/reporting/figures.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
       - data/processed/test.parquet
       - data/processed/ood.parquet
       - data/processed/scaler.json
       - models/pinn
       - models/baselines
-      - src/uam_pinn/evaluation.py
-      - src/uam_pinn/evaluate.py
-      - src/uam_pinn/rollout.py
-      - src/uam_pinn/uncertainty.py
-      - src/uam_pinn/figures.py
-      - src/uam_pinn/models
-      - src/uam_pinn/physics
-      - src/uam_pinn/vehicle.py
-      - src/uam_pinn/data
-      - src/uam_pinn/params.py
-      - src/uam_pinn/io.py
     params:
       - base
       - evaluate
@@ -242,19 +261,22 @@ stages:
     cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --out reports/metrics/register.json
     deps:
       - stages/register.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/serving/registry.py
+      - src/uam_pinn/serving/pyfunc_model.py
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
       - models/pinn
       - reports/metrics/evaluate.json
       - data/processed/test.parquet
-      - src/uam_pinn/serving.py
-      - src/uam_pinn/pyfunc_model.py
-      - src/uam_pinn/models
-      - src/uam_pinn/physics
-      - src/uam_pinn/vehicle.py
-      - src/uam_pinn/data
-      - src/uam_pinn/params.py
-      - src/uam_pinn/io.py
     params:
       - base
     metrics:
@@ -264,12 +286,10 @@ stages:
     cmd: python stages/report.py --reports-dir reports
     deps:
       - stages/report.py
-      - stages/_common.py
-      - src/uam_pinn/ray_tasks.py
-      - src/uam_pinn/report.py
+      - src/uam_pinn/reporting/report.py
+      - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
-      - src/uam_pinn/params.py
-      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/pipeline/stage.py
       - reports/metrics/simulate.json
       - reports/metrics/preprocess.json
       - reports/metrics/train_pinn.json

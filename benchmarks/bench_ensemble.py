@@ -29,8 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import update_section  # noqa: E402
 
 from uam_pinn.models.ensemble import BatchedMLP, GaussianHead  # noqa: E402
-from uam_pinn.models.pinn import Normalisation, PairBatch, StatePredictor, Target, loss_terms  # noqa: E402
-from uam_pinn.vehicle import LiftCruiseVehicle  # noqa: E402
+from uam_pinn.models.options import Target  # noqa: E402
+from uam_pinn.models.pinn import Normalisation, PairBatch, StatePredictor, loss_terms  # noqa: E402
+from uam_pinn.sim.vehicle import LiftCruiseVehicle  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = (12, 128, 128, 24)

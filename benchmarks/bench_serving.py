@@ -32,12 +32,12 @@ import requests
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import update_section  # noqa: E402
 
-from uam_pinn import serving  # noqa: E402
 from uam_pinn.data.schema import STATES  # noqa: E402
 from uam_pinn.models import store  # noqa: E402
+from uam_pinn.models.config import ModelConfig, build_predictor  # noqa: E402
+from uam_pinn.models.loading import load_predictor  # noqa: E402
 from uam_pinn.models.pinn import Normalisation  # noqa: E402
-from uam_pinn.models.predictor import load_predictor  # noqa: E402
-from uam_pinn.models.training import ModelConfig, build_predictor  # noqa: E402
+from uam_pinn.serving import registry as serving  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,7 +79,7 @@ def bench(model_dir: Path, n_single: int, n_batch: int, batch: int) -> dict:
         os.environ["MLFLOW_TRACKING_URI"] = uri
         from mlflow.tracking import MlflowClient
 
-        from uam_pinn import tracking
+        from uam_pinn.pipeline import tracking
 
         exp = tracking.ensure_experiment(uri=uri)
         run = MlflowClient(uri).create_run(exp, run_name="bench_serving").info.run_id

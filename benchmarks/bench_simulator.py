@@ -30,11 +30,11 @@ from scipy.integrate import solve_ivp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import measure, update_section  # noqa: E402
 
+from uam_pinn.physics.eom import state_derivative
 from uam_pinn.sim.controller import CascadeController, ControllerGains, ReferenceSample
 from uam_pinn.sim.reference import build_reference, plan_run
 from uam_pinn.sim.simulate import RunEnvironment, simulate_chunk, trim_state
-from uam_pinn.physics.eom import state_derivative
-from uam_pinn.vehicle import Effectors, LiftCruiseVehicle, forces_moments
+from uam_pinn.sim.vehicle import Effectors, LiftCruiseVehicle, forces_moments
 
 ROOT = Path(__file__).resolve().parents[1]
 DT = 0.005

@@ -14,11 +14,11 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import evaluation, tracking  # noqa: E402
-from uam_pinn.params import load_params  # noqa: E402
+from uam_pinn.evaluation import suite as evaluation
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.params import load_params
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.reporting import evaluation as eval_outputs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,13 +30,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     params = load_params(args.params)
     e = params.evaluate
-    cfg = evaluation.EvalSettings(e.stride, e.rollout_segments, list(e.rollout_horizons_s),
-                                  list(e.coverage_levels), params.base.dt_s)
+    cfg = evaluation.EvalSettings(stride=e.stride, rollout_segments=e.rollout_segments,
+                                  horizons_s=list(e.rollout_horizons_s),
+                                  levels=list(e.coverage_levels), dt_s=params.base.dt_s)
     # Everything that can be refused is checked before any output is written.
     models = evaluation.load_models(args.models_dir, args.data_dir / "scaler.json")
     with tracking.stage_run("evaluate", {"base": params.base, "evaluate": e},
                             required=params.tracking.required) as run:
-        results = evaluation.run(models, args.data_dir, args.out_dir, cfg)
+        result = evaluation.run(models, args.data_dir, cfg)
+        eval_outputs.write_outputs(result, models, cfg, args.out_dir)
+        results = result.metrics
         evaluation.save_metrics(results, args.out_dir / "metrics" / "evaluate.json")
         run.log_metrics(tracking.flatten_metrics(results))
         for sub in ("figures", "tables"):

@@ -17,16 +17,15 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import io, tracking  # noqa: E402
-from uam_pinn.data import preprocess as pre  # noqa: E402
-from uam_pinn.data.filtering import DerivativeMethod  # noqa: E402
-from uam_pinn.data.schema import SEGMENT_COLUMNS  # noqa: E402
-from uam_pinn.data.split import stratified_split  # noqa: E402
-from uam_pinn.data.validate import open_segments  # noqa: E402
-from uam_pinn.params import load_params  # noqa: E402
+from uam_pinn import io
+from uam_pinn.data import preprocess as pre
+from uam_pinn.data.filtering import DerivativeMethod
+from uam_pinn.data.schema import SEGMENT_COLUMNS
+from uam_pinn.data.split import stratified_split
+from uam_pinn.data.validate import open_segments
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.params import load_params
+from uam_pinn.pipeline.stage import run_cli
 
 
 def main(argv: list[str] | None = None) -> int:

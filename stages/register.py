@@ -15,14 +15,14 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import io, serving, tracking  # noqa: E402
-from uam_pinn.data.schema import STATES  # noqa: E402
-from uam_pinn.data.validate import open_segments  # noqa: E402
-from uam_pinn.models.predictor import load_predictor  # noqa: E402
-from uam_pinn.params import load_params  # noqa: E402
+from uam_pinn import io
+from uam_pinn.data.schema import STATES
+from uam_pinn.data.validate import open_segments
+from uam_pinn.models.loading import load_predictor
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.params import load_params
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.serving import registry as serving
 
 
 def main(argv: list[str] | None = None) -> int:

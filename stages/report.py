@@ -3,8 +3,8 @@
     python stages/report.py --reports-dir reports
 
 Reads reports/metrics/*.json and reports/tables/table1.json (written by
-`python -m uam_pinn.table1 collect`; `{"rows": []}` until the Table 1 experiments have run) and
-lists reports/figures/*.png; the same as `python -m uam_pinn.report --reports-dir reports`.
+`python -m uam_pinn.reporting.table1 collect`; `{"rows": []}` until the Table 1 experiments have run) and
+lists reports/figures/*.png; the same as `python -m uam_pinn.reporting.report --reports-dir reports`.
 """
 
 from __future__ import annotations
@@ -13,10 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import report, tracking  # noqa: E402
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.reporting import report
 
 
 def main(argv: list[str] | None = None) -> int:

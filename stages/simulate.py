@@ -12,14 +12,15 @@ from pathlib import Path
 
 import pandas as pd
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import io, plots, tracking  # noqa: E402
-from uam_pinn.data.schema import OOD_TURBULENCE_LEVEL, TURBULENCE_LEVELS  # noqa: E402
-from uam_pinn.params import load_params  # noqa: E402
-from uam_pinn.sim import summary  # noqa: E402
-from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_datasets  # noqa: E402
+from uam_pinn import io
+from uam_pinn.data.schema import OOD_TURBULENCE_LEVEL, TURBULENCE_LEVELS
+from uam_pinn.pipeline import sim_config as configs
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.params import load_params
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.reporting import plots
+from uam_pinn.sim import summary
+from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_datasets
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,10 +36,11 @@ def main(argv: list[str] | None = None) -> int:
                             required=params.tracking.required) as run:
         t0 = time.perf_counter()
         metrics: dict[str, float] = {}
+        data_cfg = configs.dataset_config(sim)
         (div, consistency), (div_ood, _) = write_datasets(
-            [(run_specs(sim, seed, TRAIN_STREAM), args.out_dir / "segments.parquet"),
-             (run_specs(sim, seed, OOD_STREAM), args.out_dir / "ood.parquet")],
-            sim, seed, dt, sim.workers)
+            [(run_specs(data_cfg, seed, TRAIN_STREAM), args.out_dir / "segments.parquet"),
+             (run_specs(data_cfg, seed, OOD_STREAM), args.out_dir / "ood.parquet")],
+            data_cfg, seed, dt, sim.workers, remote=configs.simulate_remote(sim))
         metrics.update(consistency)
         metrics["n_diverged"] = len(div)
         metrics["n_diverged_ood"] = len(div_ood)

@@ -17,14 +17,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import io, tracking  # noqa: E402
-from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments  # noqa: E402
-from uam_pinn.models import fit, gmr, naive, store  # noqa: E402
-from uam_pinn.models.training import make_pairs, normalisation_from  # noqa: E402
-from uam_pinn.params import Params, load_params  # noqa: E402
+from uam_pinn import io
+from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments
+from uam_pinn.models import gmr, naive, store
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import train_config as configs
+from uam_pinn.pipeline.params import Params, load_params
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.training import ensemble as fit
+from uam_pinn.training.pairs import make_pairs, normalisation_from
 
 SECTIONS = ("base", "model", "physics", "ensemble", "train", "baselines")
 
@@ -36,7 +37,7 @@ def train_gmr(params: Params, data_dir: Path, out: Path) -> dict:
     df = pd.read_parquet(train_path, columns=list(fit.COLUMNS))
     check_finite(df, train_path, fit.COLUMNS[1:])
     scaler = load_scaler_json(data_dir / "scaler.json", df, train_path)
-    spec = fit.pinn_spec(params)
+    spec = configs.pinn_spec(params)
     pairs = make_pairs(df, spec.model.horizon_steps, spec.stride, spec.n_segments)
     norm = normalisation_from(scaler, pairs, spec.residual_scale)
     s_t, s_next = pairs.s_t.double().numpy(), pairs.s_next.double().numpy()
@@ -61,8 +62,8 @@ def train_gmr(params: Params, data_dir: Path, out: Path) -> dict:
 
 
 def train_network(spec: fit.EnsembleSpec, data_dir: Path, out: Path, ckpt: Path,
-                  reports: Path) -> tuple[dict, list]:
-    info = fit.train_ensemble(spec, data_dir, out, ckpt / spec.name)
+                  reports: Path, remote: fit.TaskMap | None) -> tuple[dict, list]:
+    info = fit.train_ensemble(spec, data_dir, out, ckpt / spec.name, remote=remote)
     rows = fit.loss_rows(info["history"])
     io.write_text(reports / "plots" / f"{spec.name}_loss.csv", pd.DataFrame(rows).to_csv(index=False))
     return fit.loss_metrics(info["history"], info), rows
@@ -88,13 +89,17 @@ def main(argv: list[str] | None = None) -> int:
                          if isinstance(v, (int, float))})
         run.log_artifact(out / "gmr")
 
-    for spec in (fit.standard_nn_spec(params), fit.physics_free_spec(params)):
+    remote = configs.ensemble_remote(params)  # before any work: Ray must be there if asked for
+    # The one-member standard NN always trains here; the physics-free shards go where the
+    # PINN's went.
+    for spec, where in ((configs.standard_nn_spec(params), None),
+                        (configs.physics_free_spec(params), remote)):
         with tracking.stage_run("train_baselines", {**stage_params, "spec": spec},
                                 run_name=f"train_baselines/{spec.name}",
                                 tags={"model": spec.name},
                                 required=params.tracking.required) as run:
             metrics[spec.name], rows = train_network(spec, args.data_dir, out / spec.name,
-                                                     args.checkpoint_dir, args.reports_dir)
+                                                     args.checkpoint_dir, args.reports_dir, where)
             for row in rows:
                 run.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=row["epoch"])
             run.log_metrics(metrics[spec.name])

@@ -16,13 +16,14 @@ from pathlib import Path
 
 import pandas as pd
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import run_cli  # noqa: E402
-
-from uam_pinn import io, plots, tracking  # noqa: E402
-from uam_pinn.models import fit, store  # noqa: E402
-from uam_pinn.models.training import LOSS_NAMES  # noqa: E402
-from uam_pinn.params import load_params  # noqa: E402
+from uam_pinn import io
+from uam_pinn.models import store
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import train_config as configs
+from uam_pinn.pipeline.params import load_params
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.reporting import figures
+from uam_pinn.training import ensemble as fit
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,9 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     stage_params = {k: getattr(params, k) for k in ("base", "model", "physics", "ensemble", "train")}
     with tracking.stage_run("train_pinn", params=stage_params,
                             required=params.tracking.required) as run:
-        info = fit.train_ensemble(fit.pinn_spec(params), args.data_dir, args.out_dir,
+        info = fit.train_ensemble(configs.pinn_spec(params), args.data_dir, args.out_dir,
                                   args.checkpoint_dir, args.shard,
-                                  {"params": params.model_dump(mode="json")})
+                                  {"params": params.model_dump(mode="json")},
+                                  remote=configs.ensemble_remote(params))
         if args.shard is not None:
             print(f"shard {args.shard} written to {store.shard_file(args.out_dir, args.shard)}")
             return 0
@@ -48,9 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         metrics = fit.loss_metrics(info["history"], info)
         io.write_text(args.reports_dir / "plots" / "pinn_loss.csv",
                       pd.DataFrame(rows).to_csv(index=False))
-        fig = plots.fig08_loss(info["history"], LOSS_NAMES,
-                               f"Fig. 8: PINN ensemble losses ({params.ensemble.members} members, "
-                               f"lambda = {params.physics.lam:g}, {info['n_pairs']} pairs/epoch)")
+        fig = figures.fig08_loss(pd.DataFrame(rows),
+                                 f"Fig. 8: PINN ensemble losses ({params.ensemble.members} "
+                                 f"members, lambda = {params.physics.lam:g}, {info['n_pairs']} pairs/epoch)")
         io.save_figure(fig, args.reports_dir / "figures" / "fig08_pinn_loss.png")
         io.write_json(args.reports_dir / "metrics" / "train_pinn.json", metrics)
         for row in rows:

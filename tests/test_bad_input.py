@@ -34,11 +34,15 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 import yaml
+from test_pinn import (  # tests/ is on sys.path (pytest rootdir)
+    scaler_of,
+    segments_frame,
+)
 
-from test_pinn import scaler_of, segments_frame  # tests/ is on sys.path (pytest rootdir)
 from uam_pinn.data.schema import STATES
-from uam_pinn.models import fit, naive, store
-from uam_pinn.params import parse_params
+from uam_pinn.models import naive, store
+from uam_pinn.pipeline.params import parse_params
+from uam_pinn.training import ensemble as fit
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 STAGES = REPO_ROOT / "stages"
@@ -124,7 +128,9 @@ def build_world(root: Path) -> Path:
     train_gmr(params, other / "data", other / "gmr_other_scaler")
     two = parse_params(_deep(GOOD, {"baselines": {"gmr": {"n_components": 2}}}))
     train_gmr(two, data, other / "gmr_2")
-    from uam_pinn import tracking  # a fresh DB runs migrations: once here, not per command
+    from uam_pinn.pipeline import (
+        tracking,  # a fresh DB runs migrations: once here, not per command
+    )
 
     tracking.ensure_experiment(uri=f"sqlite:///{root / 'mlflow.db'}")
     return root

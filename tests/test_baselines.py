@@ -24,12 +24,17 @@ import pytest
 import torch
 import yaml
 from scipy.stats import multivariate_normal
+from test_pinn import (  # tests/ is on sys.path (pytest rootdir)
+    scaler_of,
+    segments_frame,
+)
 
-from test_pinn import scaler_of, segments_frame  # tests/ is on sys.path (pytest rootdir)
 from uam_pinn.data.schema import STATES
-from uam_pinn.models import fit, gmr, naive
-from uam_pinn.models.predictor import EnsemblePredictor, ensemble_moments, load_predictor
-from uam_pinn.params import parse_params
+from uam_pinn.models import gmr, naive
+from uam_pinn.models.loading import load_predictor
+from uam_pinn.models.predictor import EnsemblePredictor, ensemble_moments
+from uam_pinn.pipeline.params import parse_params
+from uam_pinn.training import ensemble as fit
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TRACKING_ENV = ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME",

@@ -1,8 +1,8 @@
 """Tests for one-step evaluation, uncertainty scoring and recursive rollouts.
 
-Covers ``uam_pinn.uncertainty`` (log score, CRPS, coverage, calibration, sigma/error rank
-correlation), ``uam_pinn.evaluate`` (pairs, point errors, EoM residual, uncertainty and sigma
-profiles), ``uam_pinn.rollout`` (rollouts, horizon metrics), ``ensemble_moments`` and
+Covers ``uam_pinn.evaluation.uncertainty`` (log score, CRPS, coverage, calibration, sigma/error rank
+correlation), ``uam_pinn.evaluation.onestep`` (pairs, point errors, EoM residual, uncertainty and sigma
+profiles), ``uam_pinn.evaluation.rollout`` (rollouts, horizon metrics), ``ensemble_moments`` and
 ``evaluation.finite_or_none``.
 
 References are independent of the code under test: closed forms written out with scipy's
@@ -23,17 +23,29 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from uam_pinn import uncertainty
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES, UNITS
-from uam_pinn.evaluate import (EVAL_COLUMNS, EvalPairs, eval_pairs, physics_residual,
-                               point_metrics, sigma_profile, uncertainty_metrics)
-from uam_pinn.evaluation import finite_or_none
+from uam_pinn.evaluation import uncertainty
+from uam_pinn.evaluation.onestep import (
+    EVAL_COLUMNS,
+    EvalPairs,
+    eval_pairs,
+    physics_residual,
+    point_metrics,
+    sigma_profile,
+    uncertainty_metrics,
+)
+from uam_pinn.evaluation.rollout import (
+    Rollout,
+    final_position_error,
+    horizon_metrics,
+    rollout,
+    segment_starts_and_truth,
+)
+from uam_pinn.evaluation.suite import finite_or_none
 from uam_pinn.models.naive import ConstantVelocity, Persistence
 from uam_pinn.models.predictor import Prediction, Predictor, ensemble_moments
 from uam_pinn.physics.eom import state_derivative
-from uam_pinn.rollout import (Rollout, final_position_error, horizon_metrics, rollout,
-                              segment_starts_and_truth)
-from uam_pinn.vehicle import LiftCruiseVehicle
+from uam_pinn.sim.vehicle import LiftCruiseVehicle
 
 Z95 = 1.959963984540054  # standard normal 0.975 quantile
 

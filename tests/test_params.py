@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from pydantic import BaseModel
 
 from uam_pinn.data.schema import REFERENCES, REGIMES, TURBULENCE_LEVELS
-from uam_pinn.params import Params, ParamsError, load_params, parse_params
+from uam_pinn.pipeline.params import Params, ParamsError, load_params, parse_params
 
 HYP = settings(max_examples=60, deadline=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture])

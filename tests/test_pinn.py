@@ -11,7 +11,6 @@ Units: ft, slug, lbf, s, rad. State order: x y z u v w p q r phi theta psi.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import pickle
@@ -26,30 +25,16 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
-from uam_pinn.models import fit, store
-from uam_pinn.models.ensemble import Activation, BatchedMLP, GaussianHead
-from uam_pinn.models.pinn import (
-    DataLoss,
-    Normalisation,
-    PairBatch,
-    PhysicsDerivative,
-    StatePredictor,
-    Target,
-    loss_terms,
-)
-from uam_pinn.models.training import (
-    LOSS_NAMES,
-    ModelConfig,
-    PairData,
-    TrainConfig,
-    build_predictor,
-    make_pairs,
-    member_indices,
-    normalisation_from,
-    train_shard,
-)
-from uam_pinn.params import ParamsError, parse_params
+from uam_pinn.models import store
+from uam_pinn.models.config import ModelConfig, build_predictor
+from uam_pinn.models.ensemble import BatchedMLP, GaussianHead
+from uam_pinn.models.options import Activation, DataLoss, PhysicsDerivative, Target
+from uam_pinn.models.pinn import Normalisation, PairBatch, StatePredictor, loss_terms
 from uam_pinn.physics.eom import RigidBody, state_derivative
+from uam_pinn.pipeline.params import ParamsError, parse_params
+from uam_pinn.training import ensemble as fit
+from uam_pinn.training.loop import LOSS_NAMES, TrainConfig, member_indices, train_shard
+from uam_pinn.training.pairs import PairData, make_pairs, normalisation_from
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

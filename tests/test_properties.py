@@ -2,7 +2,7 @@
 
 Extends tests/test_params.py and tests/test_physics.py without repeating them:
 
-Params (``uam_pinn.params``): any value at any key, any extra key at any level, any whole
+Params (``uam_pinn.pipeline.params``): any value at any key, any extra key at any level, any whole
 section, any file content -> a valid ``Params`` or a ``ParamsError`` whose message is one line
 naming a real dotted key, never another exception. Whether a leaf value is acceptable on its
 own is decided by an independent oracle (pydantic's ``TypeAdapter`` on the field's declared
@@ -36,9 +36,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
-
-from uam_pinn.params import Params, ParamsError, load_params, parse_params
 from test_params import _leaves_of  # noqa: E402  (tests/ is on sys.path under pytest)
+
 from uam_pinn.physics.atmosphere import density
 from uam_pinn.physics.eom import (
     RigidBody,
@@ -53,6 +52,7 @@ from uam_pinn.physics.frames import (
     euler_rates,
     ned_to_body,
 )
+from uam_pinn.pipeline.params import Params, ParamsError, load_params, parse_params
 
 HYP = settings(max_examples=100, deadline=None, database=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,

@@ -17,7 +17,6 @@ from typing import Any
 
 import pytest
 import yaml
-
 from pipeline import _ok, md5_file
 
 pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")

@@ -27,9 +27,7 @@ import pandas as pd
 import psutil
 import pytest
 import yaml
-
 from pipeline import _entries, _ok, _run, md5_file, output_md5s, take_snapshot
-
 
 #: Metrics keys that measure the machine, not the result: wall times of stages and fits, predict
 #: times and per-second rates. They are the only metrics keys that differ between two clean runs

@@ -8,12 +8,11 @@ import ast
 import importlib.metadata
 import re
 import subprocess
+import tomllib
 from pathlib import Path
 
 import pytest
 import yaml
-
-import tomllib
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES_DIR = REPO / "stages"
@@ -145,7 +144,8 @@ def test_gitignore_ignores(path: str) -> None:
 
 @pytest.mark.parametrize("path", ["dvc.lock", "params.yaml", "reports/metrics/simulate.json",
                                   "reports/tables/extra_dataset.md",
-                                  "reports/figures/fig02_profiles.png", "src/uam_pinn/params.py",
+                                  "reports/figures/fig02_profiles.png",
+                                  "src/uam_pinn/pipeline/params.py",
                                   "stages/simulate.py"])
 def test_gitignore_keeps_committed_files(path: str) -> None:
     # Small report files are committed so readers see results without running anything.
@@ -197,9 +197,9 @@ def test_stage_reads_params_only_via_load_params(path: Path) -> None:
             if isinstance(n, ast.Attribute) and n.attr == "params" and isinstance(
                     n.value, ast.Name) and n.value.id == "args":
                 assert id(n) in inside, f"{path.name}:{n.lineno}: args.params used directly"
-        imported = any(isinstance(n, ast.ImportFrom) and n.module == f"{PKG}.params"
+        imported = any(isinstance(n, ast.ImportFrom) and n.module == f"{PKG}.pipeline.params"
                        and any(a.name == "load_params" for a in n.names) for n in ast.walk(tree))
-        assert imported, f"{path.name}: load_params not imported from {PKG}.params"
+        assert imported, f"{path.name}: load_params not imported from {PKG}.pipeline.params"
 
 
 def test_library_code_never_reads_params_yaml() -> None:
@@ -214,7 +214,7 @@ def test_library_code_never_reads_params_yaml() -> None:
                     node.module or ""]
                 for m in mods:
                     assert m != "dvc.api" and not m.startswith("dvc.api"), f"{path}: {m}"
-                if isinstance(node, ast.ImportFrom) and node.module == f"{PKG}.params":
+                if isinstance(node, ast.ImportFrom) and node.module == f"{PKG}.pipeline.params":
                     assert not any(a.name == "load_params" for a in node.names), (
                         f"{path}: library code calls load_params")
 
@@ -224,7 +224,7 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
     """Every params section a stage reads (``params.<section>``) is in its dvc.yaml ``params``,
     so changing it re-runs the stage. ``tracking`` (only whether MLflow must be reachable) is
     exempt: it changes no output, and toggling it must not re-run the pipeline."""
-    from uam_pinn.params import Params
+    from uam_pinn.pipeline.params import Params
 
     stage = _dvc_stages()[stage_name]
     tree = _tree(_stage_script(stage))
@@ -338,12 +338,13 @@ def _entries(items: list) -> list[str]:
 def test_closure_follows_imports() -> None:
     # Guards the check below: the simulate stage must be seen importing the simulator.
     files = {p.relative_to(REPO).as_posix() for p in _closure(STAGES_DIR / "simulate.py")}
-    assert {"stages/simulate.py", "stages/_common.py", "src/uam_pinn/sim/dataset.py",
-            "src/uam_pinn/physics/eom.py", "src/uam_pinn/vehicle.py",
-            "src/uam_pinn/params.py"} <= files, files
+    assert {"stages/simulate.py", "src/uam_pinn/pipeline/stage.py", "src/uam_pinn/sim/dataset.py",
+            "src/uam_pinn/physics/eom.py", "src/uam_pinn/sim/vehicle.py",
+            "src/uam_pinn/pipeline/params.py"} <= files, files
 
 
-TRACKING = f"src/{PKG}/tracking.py"
+TRACKING = {f"src/{PKG}/pipeline/tracking/{m}.py" for m in ("__init__", "db", "lineage", "run")} | {
+    f"src/{PKG}/serving/tracking_uri.py"}  
 PKG_INIT = f"src/{PKG}/__init__.py"
 
 
@@ -364,7 +365,7 @@ def test_imported_code_is_listed_in_deps(stage_name: str) -> None:
     """DESIGN: each stage's deps list the script and the src/ subpackages it imports
     (transitively: code that runs can change the outputs). tracking.py is checked apart;
     the package __init__ runs no package code (checked above)."""
-    missing = _missing_deps(stage_name) - {TRACKING, PKG_INIT}
+    missing = _missing_deps(stage_name) - TRACKING - {PKG_INIT}
     assert not missing, f"dvc.yaml stage {stage_name}: imported but not in deps: {sorted(missing)}"
 
 

@@ -1,4 +1,4 @@
-"""Tests for uam_pinn.report: REPORT.md is built from the metrics alone and its claims flip with
+"""Tests for uam_pinn.reporting.report: REPORT.md is built from the metrics alone and its claims flip with
 the numbers."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import pytest
 
-from uam_pinn import report
+from uam_pinn.reporting import report
 
 STATES = ("x", "y", "z", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
 HORIZONS = ("0.1", "1.0", "5.0", "10.0", "20.0")
@@ -320,7 +320,7 @@ def test_write_report_on_empty_dir(tmp_path: Path) -> None:
 
 def test_module_cli(tmp_path: Path) -> None:
     _write_reports(tmp_path, make_metrics())
-    out = subprocess.run([sys.executable, "-m", "uam_pinn.report", "--reports-dir", str(tmp_path)],
+    out = subprocess.run([sys.executable, "-m", "uam_pinn.reporting.report", "--reports-dir", str(tmp_path)],
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(tmp_path / "REPORT.md")
     assert (tmp_path / "REPORT.md").is_file()

@@ -208,8 +208,8 @@ def _npz_with_objects(path: Path, m: Path) -> None:
 # --------------------------------------------------------------------------- model dirs
 def _ensemble_dir(directory: Path) -> Path:
     from uam_pinn.models import store
+    from uam_pinn.models.config import ModelConfig, build_predictor
     from uam_pinn.models.pinn import Normalisation
-    from uam_pinn.models.training import ModelConfig, build_predictor
 
     norm = Normalisation(torch.zeros(12), torch.ones(12), torch.ones(12), torch.ones(12))
     model = ModelConfig(hidden=(8,))
@@ -240,7 +240,7 @@ def _load_gmr(d: Path) -> Any:
 
 
 def _load_predictor(d: Path) -> Any:
-    from uam_pinn.models.predictor import load_predictor
+    from uam_pinn.models.loading import load_predictor
 
     return load_predictor(d)
 
@@ -293,8 +293,10 @@ def test_refusal_is_one_line_naming_the_file(tmp_path: Path, marker: Path, make_
 
 
 def test_training_checkpoint_with_payload_is_refused(tmp_path: Path, marker: Path) -> None:
+    from uam_pinn.models.config import ModelConfig
     from uam_pinn.models.pinn import Normalisation
-    from uam_pinn.models.training import ModelConfig, PairData, TrainConfig, train_shard
+    from uam_pinn.training.loop import TrainConfig, train_shard
+    from uam_pinn.training.pairs import PairData
 
     ckpt = tmp_path / "shard_000.ckpt"
     _torch_pickle(ckpt, marker)
@@ -411,7 +413,7 @@ def test_started_servers_bind_loopback() -> None:
 
 
 def test_ui_links_the_stages_print_are_loopback() -> None:
-    from uam_pinn import tracking
+    from uam_pinn.pipeline import tracking
 
     assert tracking.UI_BASE_URL.startswith("http://127.0.0.1:")
 

@@ -27,13 +27,17 @@ import pytest
 import requests
 import torch
 import yaml
+from test_pinn import (  # tests/ is on sys.path (pytest rootdir)
+    scaler_of,
+    segments_frame,
+)
 
-from test_pinn import scaler_of, segments_frame  # tests/ is on sys.path (pytest rootdir)
-from uam_pinn import load_ensemble, serving
+from uam_pinn import load_ensemble
 from uam_pinn.data.schema import STATES
-from uam_pinn.models import fit
-from uam_pinn.models.predictor import load_predictor
-from uam_pinn.params import parse_params
+from uam_pinn.models.loading import load_predictor
+from uam_pinn.pipeline.params import parse_params
+from uam_pinn.serving import registry as serving
+from uam_pinn.training import ensemble as fit
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent

@@ -37,13 +37,13 @@ from uam_pinn.data.schema import (
     STATES,
     TURBULENCE_LEVELS,
 )
-from uam_pinn.params import SimulateParams, parse_params
 from uam_pinn.physics.eom import state_derivative
+from uam_pinn.pipeline.params import SimulateParams, parse_params
 from uam_pinn.sim import dataset, simulate
 from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, RunSpec, run_specs
 from uam_pinn.sim.reference import RunPlan, plan_run
 from uam_pinn.sim.simulate import LOGGED, RunEnvironment, simulate_chunk
-from uam_pinn.vehicle import LiftCruiseVehicle, air_data, airframe_forces_moments
+from uam_pinn.sim.vehicle import LiftCruiseVehicle, air_data, airframe_forces_moments
 
 DT = 0.005
 KT = 1852.0 / 3600.0 / 0.3048  # ft/s per knot, written out independently of the package

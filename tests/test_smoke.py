@@ -155,11 +155,11 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
     before = {r["id"] for r in _runs(root / "mlflow.db")}
     scale = json.dumps({"train.epochs": 2, "ensemble.members": 2, "train.n_segments": 4,
                         "model.hidden": [16, 16]})
-    res = _run(["python", "-m", "uam_pinn.table1", "run", "--jobs", "2", "--scale", scale],
+    res = _run(["python", "-m", "uam_pinn.reporting.table1", "run", "--jobs", "2", "--scale", scale],
                root, env, timeout=560)
     _ok(res)
     table = json.loads((root / "reports" / "tables" / "table1.json").read_text())
-    from uam_pinn.table1 import CONFIGS
+    from uam_pinn.reporting.table1 import CONFIGS
 
     rows = {r["name"]: r for r in table["rows"]}
     assert set(rows) == set(CONFIGS)

@@ -20,7 +20,6 @@ from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import pytest
 import yaml
 
@@ -430,7 +429,7 @@ def test_data_independent_of_chunking_and_workers(base: StageResult, tmp_path: P
     Checked up to float round-off: the vectorised integrator's results differ in the last
     bits with the number of runs in a chunk (seen: seed 3, OOD run 2 alone in a chunk vs. with
     two others, |diff| <= 2e-11 ft*lbf on L), so the literal claim does not hold."""
-    from uam_pinn.params import parse_params
+    from uam_pinn.pipeline.params import parse_params
     from uam_pinn.sim.dataset import TRAIN_STREAM, run_specs, write_dataset
 
     raw = copy.deepcopy(base.params)
@@ -456,7 +455,7 @@ def test_chunk_whose_runs_all_diverge(tmp_path: Path, tiny_params, monkeypatch) 
     diverged runs reported), not a pyarrow crash. The real simulator runs; only its divergence
     flags are forced, since no parameter set reliably makes every run of a chunk diverge."""
     import uam_pinn.sim.dataset as dataset
-    from uam_pinn.params import parse_params
+    from uam_pinn.pipeline.params import parse_params
     from uam_pinn.sim.dataset import TRAIN_STREAM, run_specs, write_dataset
     from uam_pinn.sim.simulate import ChunkResult
 

@@ -1,4 +1,4 @@
-"""Tests for uam_pinn.tracking against a real MLflow SQLite DB and real git/DVC."""
+"""Tests for uam_pinn.pipeline.tracking against a real MLflow SQLite DB and real git/DVC."""
 
 from __future__ import annotations
 
@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 import yaml
 
-from uam_pinn import tracking
-from uam_pinn.tracking import (
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.tracking import (
     EXPERIMENT_NAME,
     ensure_experiment,
     flatten_params,
     stage_run,
-    tracking_uri,
 )
+from uam_pinn.serving.tracking_uri import tracking_uri
 
 _ENV_VARS = ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME",
              "DVC_EXP_BASELINE_REV")
@@ -128,7 +128,7 @@ def test_stage_run_logs_everything(monkeypatch: pytest.MonkeyPatch, tmp_path: Pa
     (repo / "report.txt").write_text("hello")
     params = {"sim": {"dt": 0.01, "n": 3}, "horizon": list(range(50))}
 
-    with caplog.at_level(logging.WARNING, logger="uam_pinn.tracking"):
+    with caplog.at_level(logging.WARNING, logger="uam_pinn.pipeline.tracking"):
         with stage_run("simulate", params=params) as run:
             run.log_metrics({"rmse": 0.5, "mae": 0.25}, step=1)
             run.log_metrics({"rmse": 0.4}, step=2)
@@ -195,7 +195,7 @@ def test_stage_run_exception_marks_failed(monkeypatch: pytest.MonkeyPatch, tmp_p
 
 def test_ensure_experiment_concurrent(tmp_path: Path) -> None:
     """Two processes making a fresh DB at once both get the same experiment."""
-    code = "import sys; from uam_pinn.tracking import ensure_experiment as e; print(e(sys.argv[1]))"
+    code = "import sys; from uam_pinn.pipeline.tracking import ensure_experiment as e; print(e(sys.argv[1]))"
     env = {k: v for k, v in os.environ.items() if k not in _ENV_VARS}
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -215,7 +215,7 @@ def test_a_kill_while_the_db_is_created_leaves_a_usable_db(tmp_path: Path, delay
     next process must still get a working DB (a half-migrated SQLite file fails every later
     open with "table _alembic_tmp_experiments already exists"). The kill comes ``delay_s``
     after the first file named like the DB appears in its folder."""
-    code = "import sys; from uam_pinn.tracking import ensure_experiment as e; print(e(sys.argv[1]))"
+    code = "import sys; from uam_pinn.pipeline.tracking import ensure_experiment as e; print(e(sys.argv[1]))"
     env = {k: v for k, v in os.environ.items() if k not in _ENV_VARS}
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -243,7 +243,7 @@ def test_a_kill_while_the_db_is_created_leaves_a_usable_db(tmp_path: Path, delay
 # ------------------------------------------------------------ dep hashes vs dvc.lock
 _STAGE_SCRIPT = textwrap.dedent("""
     from pathlib import Path
-    from uam_pinn.tracking import stage_run
+    from uam_pinn.pipeline.tracking import stage_run
 
     with stage_run("prep", params={"prep": {"scale": 2}}) as run:
         n = sum(1 for p in Path("data/raw").rglob("*") if p.is_file())

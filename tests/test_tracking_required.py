@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from uam_pinn import tracking
+from uam_pinn.pipeline import tracking
 
 
 def _closed_port() -> int:

@@ -14,8 +14,10 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
+from uam_pinn.errors import UserError
 
-class OutputError(OSError):
+
+class OutputError(UserError, OSError):
     """An output path that cannot be written (permission, disk full, ...)."""
 
 

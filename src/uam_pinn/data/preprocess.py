@@ -26,7 +26,12 @@ from uam_pinn.data.filtering import (
     moving_average,
 )
 from uam_pinn.data.scaler import MinMaxScaler
-from uam_pinn.data.schema import PARQUET_WRITE_OPTIONS, SEGMENT_COLUMNS, STATE_DOTS, STATES
+from uam_pinn.data.schema import (
+    PARQUET_WRITE_OPTIONS,
+    SEGMENT_COLUMNS,
+    STATE_DOTS,
+    STATES,
+)
 from uam_pinn.data.validate import DataError, check_finite, open_segments
 
 NUM_DOTS: tuple[str, ...] = tuple(f"{s}_num" for s in STATE_DOTS)  # x_dot_num, ...

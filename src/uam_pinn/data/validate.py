@@ -14,9 +14,10 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from uam_pinn.data.schema import STATE_DOTS, STATES
+from uam_pinn.errors import UserError
 
 
-class DataError(ValueError):
+class DataError(UserError, ValueError):
     """Input data that cannot be used; the message names the file and column."""
 
 

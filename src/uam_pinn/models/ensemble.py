@@ -10,22 +10,13 @@ per-member losses, so gradients do not mix).
 from __future__ import annotations
 
 import math
-from enum import Enum
 from typing import Sequence
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-
-class Activation(str, Enum):
-    """Hidden-layer activation (params ``model.activation``)."""
-
-    relu = "relu"
-    tanh = "tanh"
-    silu = "silu"
-    gelu = "gelu"
-
+from uam_pinn.models.options import Activation
 
 _ACTIVATIONS = {
     Activation.relu: torch.relu,

@@ -129,6 +129,8 @@ class GmrPredictor(Predictor):
                    info=info)
 
 
+
+
 def fit_gmr(x: np.ndarray, y: np.ndarray, n_components: int, covariance_type: str,
             max_iter: int, reg_covar: float, seed: int) -> tuple[np.ndarray, np.ndarray,
                                                                  np.ndarray, dict]:

@@ -12,39 +12,23 @@ is ``uam_pinn.physics.eom.state_derivative``, the same function the simulator in
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 from typing import NamedTuple
 
 import torch
 from torch import nn
 
 from uam_pinn.models.ensemble import GaussianHead, MeanHead
+from uam_pinn.models.options import DataLoss, PhysicsDerivative, Target
 from uam_pinn.physics.eom import RigidBody, state_derivative
 
 TRANS = slice(3, 6)  # u, v, w
 ROT = slice(6, 9)  # p, q, r
 
 
-class Target(str, Enum):
-    """What the network outputs (params ``model.target``)."""
-
-    delta = "delta"  # (s_{t+h} - s_t) / training std of the increment
-    absolute = "absolute"  # min-max normalised s_{t+h} (the paper's literal setting)
 
 
-class DataLoss(str, Enum):
-    """Data term (params ``model.data_loss``)."""
-
-    nll = "nll"  # Gaussian NLL, paper Eq. 13
-    beta_nll = "beta_nll"  # Seitzer et al. 2022: NLL weighted by var^beta (stop-gradient)
-    mse = "mse"  # mean only (variance head ignored)
 
 
-class PhysicsDerivative(str, Enum):
-    """How d s_hat/dt is obtained (params ``physics.derivative``)."""
-
-    jvp = "jvp"  # J_f(s_t) s_dot(t), forward-mode AD (default)
-    finite_difference = "finite_difference"  # (s_hat - s_t)/h vs trapezoid of the EoM (ablation)
 
 
 @dataclass(frozen=True)

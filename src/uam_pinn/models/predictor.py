@@ -11,7 +11,7 @@ For rollouts, ``step`` advances M member states separately: (M, N, 12) -> (M, N,
 means, M = ``n_members`` (1 for single-path models).
 
 Every model folder holds ``config.json`` whose ``format`` names its kind;
-:func:`load_predictor` dispatches on it.
+``uam_pinn.models.loading.load_predictor`` dispatches on it.
 """
 
 from __future__ import annotations
@@ -134,32 +134,3 @@ def read_config(directory: str | Path) -> dict:
         raise ValueError(f"{path}: must be a JSON object with a 'format' key, got "
                          f"{type(config).__name__}")
     return config
-
-
-def load_predictor(directory: str | Path) -> Predictor:
-    """Rebuild any saved model from its folder (no pickle anywhere).
-
-    Raises:
-        ValueError: missing or corrupt files, or a folder that holds no known model.
-    """
-    from uam_pinn.models import gmr, naive  # local: they import this module
-
-    config = read_config(directory)
-    fmt = config.get("format")
-    if fmt == "uam-pinn ensemble v1":
-        model, config = store.load_ensemble(directory)
-        return EnsemblePredictor(model, config)
-    try:
-        if fmt == gmr.FORMAT:
-            return gmr.GmrPredictor.load(directory)
-        if fmt == naive.FORMAT:
-            return naive.load(config)
-    except KeyError as err:  # the ensemble loader names its own missing keys
-        raise ValueError(f"{Path(directory) / store.CONFIG}: missing key {err}; not a complete "
-                         f"{fmt!r} config (retrain or restore the folder)") from None
-    except ValueError as err:
-        if str(directory) in str(err):
-            raise
-        raise ValueError(f"{Path(directory) / store.CONFIG}: {err}") from None
-    raise ValueError(f"{Path(directory) / store.CONFIG}: unknown model format {fmt!r}; expected "
-                     f"one of 'uam-pinn ensemble v1', {gmr.FORMAT!r}, {naive.FORMAT!r}")

@@ -17,8 +17,8 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from uam_pinn.io import atomic_path, write_json
+from uam_pinn.models.config import ModelConfig, build_predictor
 from uam_pinn.models.pinn import Normalisation, StatePredictor
-from uam_pinn.models.training import ModelConfig, build_predictor
 
 CONFIG = "config.json"
 

@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from uam_pinn.physics.backend import namespace
+from uam_pinn.physics.constants import RHO_SEA_LEVEL
 
-#: Sea-level standard density (slug/ft^3), the value GUAM uses.
-RHO_SEA_LEVEL = 0.0023769
 #: Standard lapse-rate exponent and coefficient of the ISA troposphere (h in ft).
 _LAPSE_PER_FT = 6.8756e-6
 _EXPONENT = 4.2559

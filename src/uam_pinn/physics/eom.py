@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from uam_pinn.physics.backend import concat, namespace, stack
+from uam_pinn.physics.constants import G_FTPS2
 from uam_pinn.physics.frames import (
     EulerTrig,
     dcm_from_trig,
@@ -27,8 +28,6 @@ from uam_pinn.physics.frames import (
 
 Array = Any
 
-#: Standard gravity (ft/s^2), GUAM's value.
-G_FTPS2 = 32.174
 
 
 @dataclass(frozen=True)

@@ -27,14 +27,14 @@ from typing import NamedTuple
 import numpy as np
 
 from uam_pinn.physics.backend import rowwise_matmul
+from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.physics.frames import (
     body_rates_from_euler_rates,
     dcm_body_to_ned,
     rotate_body_to_ned,
     rotate_ned_to_body,
 )
-from uam_pinn.vehicle import (
-    KT_TO_FPS,
+from uam_pinn.sim.vehicle import (
     AirData,
     Effectors,
     LiftCruiseVehicle,

@@ -26,13 +26,15 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from uam_pinn.data.schema import (
-    PARQUET_WRITE_OPTIONS,
     OOD_TURBULENCE_LEVEL,
+    PARQUET_WRITE_OPTIONS,
     SEGMENT_COLUMNS,
     STATES,
 )
-from uam_pinn.params import SimulateParams
+from uam_pinn.io import OutputError
+from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.physics.eom import state_derivative
+from uam_pinn.sim.config import DatasetConfig
 from uam_pinn.sim.reference import plan_run
 from uam_pinn.sim.simulate import (
     LOGGED,
@@ -41,9 +43,18 @@ from uam_pinn.sim.simulate import (
     integrate_chunk,
     prepare_chunk,
 )
-from uam_pinn.sim.turbulence import STATE_DIM, TURBULENCE_W20_KT, draw_gusts, mean_wind_ned
-from uam_pinn.vehicle import KT_TO_FPS, LiftCruiseVehicle
-from uam_pinn.io import OutputError
+from uam_pinn.sim.turbulence import (
+    STATE_DIM,
+    TURBULENCE_W20_KT,
+    draw_gusts,
+    mean_wind_ned,
+)
+from uam_pinn.sim.vehicle import LiftCruiseVehicle
+
+#: Runs ``fn`` over ``jobs`` elsewhere and returns the results in job order, calling
+#: ``on_result(i, result)`` as each arrives: ``remote(fn, jobs, on_result=...)``. The pipeline
+#: hands one in for ``executor: ray`` (``uam_pinn.pipeline.executors.RayMap``).
+TaskMap = Callable[..., list]
 
 TRAIN_STREAM, OOD_STREAM = 0, 1
 #: Floor of the glitch size per state group (ft, ft/s, rad/s, rad): a glitch on a nearly
@@ -82,21 +93,21 @@ def quotas(fractions: dict[str, float], n: int) -> list[str]:
     return [name for name, c in zip(names, counts) for _ in range(c)]
 
 
-def run_specs(params: SimulateParams, seed: int, stream: int) -> list[RunSpec]:
+def run_specs(params: DatasetConfig, seed: int, stream: int) -> list[RunSpec]:
     """Categories of every run of one stream, shuffled reproducibly and independently per axis."""
     n = params.n_segments if stream == TRAIN_STREAM else params.n_ood_segments
     rng = np.random.default_rng([seed, stream, 2**31 - 1])
-    regimes = rng.permutation(quotas(params.regime_fractions.model_dump(), n))
-    references = rng.permutation(quotas(params.reference_fractions.model_dump(), n))
+    regimes = rng.permutation(quotas(params.regime_fractions, n))
+    references = rng.permutation(quotas(params.reference_fractions, n))
     if stream == TRAIN_STREAM:
-        turbulence = rng.permutation(quotas(params.turbulence_fractions.model_dump(), n))
+        turbulence = rng.permutation(quotas(params.turbulence_fractions, n))
     else:
         turbulence = [OOD_TURBULENCE_LEVEL] * n
     return [RunSpec(i, str(regimes[i]), str(references[i]), str(turbulence[i]), stream)
             for i in range(n)]
 
 
-def _environment(rng: np.random.Generator, spec: RunSpec, params: SimulateParams,
+def _environment(rng: np.random.Generator, spec: RunSpec, params: DatasetConfig,
                  n_steps: int) -> RunEnvironment:
     wind = params.wind
     if spec.stream == TRAIN_STREAM:
@@ -119,7 +130,7 @@ def _environment(rng: np.random.Generator, spec: RunSpec, params: SimulateParams
     return RunEnvironment(w20, wind_ned, t0, dur, amp, noise, init)
 
 
-def _corrupt(rng: np.random.Generator, states: np.ndarray, params: SimulateParams
+def _corrupt(rng: np.random.Generator, states: np.ndarray, params: DatasetConfig
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Add sensor noise and glitches to one segment's states (n_t, 12)."""
     n_t = states.shape[0]
@@ -139,7 +150,7 @@ def _corrupt(rng: np.random.Generator, states: np.ndarray, params: SimulateParam
     return noisy, flagged, glitch_state
 
 
-def _simulate(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+def _simulate(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
               progress: Callable[[int], None] | None) -> ChunkResult:
     """Draw every run's plan and disturbances from its own generators and integrate the chunk."""
     n_steps = int(round(params.run_duration_s / dt))
@@ -159,12 +170,12 @@ def _simulate(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float
         return integrate_chunk(vehicle, inputs, dt, n_steps, window, progress)
 
 
-def _segment_id(spec: RunSpec, params: SimulateParams) -> int:
+def _segment_id(spec: RunSpec, params: DatasetConfig) -> int:
     """Training segments are numbered 0..n-1, OOD segments from n on (one id space)."""
     return spec.index + (0 if spec.stream == TRAIN_STREAM else params.n_segments)
 
 
-def _tables(specs: list[RunSpec], samples: np.ndarray, rows: np.ndarray, params: SimulateParams,
+def _tables(specs: list[RunSpec], samples: np.ndarray, rows: np.ndarray, params: DatasetConfig,
             seed: int, dt: float) -> Iterator[pa.Table]:
     """The runs ``specs`` (recorded in ``samples[rows]``) as Arrow tables of at most
     ``ROW_GROUP_SEGMENTS`` segments; an empty list gives one empty table with the schema.
@@ -221,7 +232,7 @@ def _by_stream(specs: list[RunSpec], result: ChunkResult, dt: float
     return out
 
 
-def simulate_specs(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+def simulate_specs(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
                    progress: Callable[[int], None] | None = None
                    ) -> tuple[pa.Table, list[int], dict[str, np.ndarray]]:
     """Simulate the runs of ONE stream as one vectorised chunk, in memory.
@@ -298,7 +309,7 @@ def chunk_bounds(n_runs: int, chunk_size: int, workers: int) -> list[tuple[int, 
 ChunkOut = dict[int, tuple["str | pa.Buffer", list[int], dict[str, np.ndarray]]]
 
 
-def _write_parts(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+def _write_parts(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
                  sinks: dict[int, "str | pa.BufferOutputStream"], progress: Callable[[int], None] | None
                  ) -> dict[int, tuple[list[int], dict[str, np.ndarray]]]:
     """Simulate one chunk and write each stream's segments to its sink (path or buffer) as an
@@ -313,7 +324,7 @@ def _write_parts(specs: list[RunSpec], params: SimulateParams, seed: int, dt: fl
     return out
 
 
-def _run_chunk(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
+def _run_chunk(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
                part_paths: dict[int, str], progress: Callable[[int], None] | None) -> ChunkOut:
     done = _write_parts(specs, params, seed, dt, part_paths, progress)
     return {s: (part_paths[s], div, stats) for s, (div, stats) in done.items()}
@@ -327,21 +338,18 @@ def _chunk_bytes(args: tuple) -> ChunkOut:
     return {s: (sinks[s].getvalue(), div, stats) for s, (div, stats) in done.items()}
 
 
-def _run_chunks_on_ray(chunks: list[list[RunSpec]], params: SimulateParams, seed: int,
-                       dt: float, parts: list[dict[int, str]],
+def _run_chunks_remote(chunks: list[list[RunSpec]], params: DatasetConfig, seed: int,
+                       dt: float, parts: list[dict[int, str]], remote: TaskMap,
                        on_chunk: Callable[[int, ChunkOut], None]) -> None:
-    """The chunks as Ray tasks; each chunk's bytes are written to its part files on arrival
-    and handed to ``on_chunk``."""
-    from uam_pinn.ray_tasks import map_tasks
+    """The chunks as remote tasks (e.g. Ray); each chunk's bytes are written to its part
+    files on arrival and handed to ``on_chunk``."""
 
     def arrived(c: int, result: ChunkOut) -> None:
         for stream, (data, _, _) in result.items():
             Path(parts[c][stream]).write_bytes(memoryview(data))
         on_chunk(c, {s: (parts[c][s], div, stats) for s, (_, div, stats) in result.items()})
 
-    map_tasks(_chunk_bytes, [(chunk, params, seed, dt) for chunk in chunks],
-              address=params.ray_address, key="simulate.executor",
-              num_cpus=params.ray_cpus_per_chunk, on_result=arrived)
+    remote(_chunk_bytes, [(chunk, params, seed, dt) for chunk in chunks], on_result=arrived)
 
 
 _PROGRESS_QUEUE = None  # set in each pool worker by ``_init_worker``
@@ -364,7 +372,7 @@ def _worker(args: tuple) -> ChunkOut:
     return _run_chunk(*args, tick)
 
 
-def _run_local(chunks: list[list[RunSpec]], params: SimulateParams, seed: int, dt: float,
+def _run_local(chunks: list[list[RunSpec]], params: DatasetConfig, seed: int, dt: float,
                parts: list[dict[int, str]], workers: int, bar,
                on_chunk: Callable[[int, ChunkOut], None]) -> None:
     """The chunks in this process (one worker) or on a process pool, with a shared progress
@@ -398,14 +406,14 @@ def _run_local(chunks: list[list[RunSpec]], params: SimulateParams, seed: int, d
         progress_queue.close()
 
 
-def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulateParams,
-                   seed: int, dt: float, workers: int, desc: str = "simulate"
-                   ) -> list[tuple[list[int], dict[str, float]]]:
+def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: DatasetConfig,
+                   seed: int, dt: float, workers: int, desc: str = "simulate",
+                   remote: TaskMap | None = None) -> list[tuple[list[int], dict[str, float]]]:
     """Simulate the runs of several files (e.g. training and OOD) and write each atomically.
 
     All runs share one set of chunks (``chunk_bounds``), so a small file (the OOD set) does not
-    get a poorly filled chunk of its own; chunks run on ``workers`` processes, or as Ray tasks
-    when ``params.executor`` is 'ray'. Each chunk writes one part file per output it holds runs
+    get a poorly filled chunk of its own; chunks run on ``workers`` processes, or through
+    ``remote`` (a task map such as ``uam_pinn.pipeline.executors.RayMap``) when given. Each chunk writes one part file per output it holds runs
     of (Arrow IPC, see ``ChunkOut``), and the parts are appended to each output's Parquet file
     in run order as the chunks finish (``_Merger``); the files replace ``dest`` at the end.
 
@@ -423,10 +431,6 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
             raise ValueError(f"the runs for {dest} mix streams")
     if len({specs[0].stream for specs, _ in outputs}) != len(outputs):
         raise ValueError("two outputs with runs of the same stream")
-    if params.executor == "ray":
-        from uam_pinn.ray_tasks import require_ray
-
-        require_ray("simulate.executor")  # before any work
     from tqdm import tqdm
 
     dest_of = {specs[0].stream: dest for specs, dest in outputs}
@@ -449,12 +453,12 @@ def write_datasets(outputs: list[tuple[list[RunSpec], Path]], params: SimulatePa
         merged = {s: tmp_dirs[s] / "merged.parquet" for s in dest_of}
         try:
             with _Merger(merged) as merger:
-                if params.executor == "ray":
+                if remote is not None:
                     def on_chunk(c: int, result: ChunkOut) -> None:
                         bar.update(n_steps)
                         merger.add(c, result)
 
-                    _run_chunks_on_ray(chunks, params, seed, dt, parts, on_chunk)
+                    _run_chunks_remote(chunks, params, seed, dt, parts, remote, on_chunk)
                 else:
                     _run_local(chunks, params, seed, dt, parts, workers, bar, merger.add)
             for stream, dest in dest_of.items():
@@ -514,8 +518,8 @@ class _Merger:
             writer.close()
 
 
-def write_dataset(specs: list[RunSpec], params: SimulateParams, seed: int, dt: float,
-                  dest: Path, workers: int, desc: str = "simulate"
-                  ) -> tuple[list[int], dict[str, float]]:
+def write_dataset(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
+                  dest: Path, workers: int, desc: str = "simulate",
+                  remote: TaskMap | None = None) -> tuple[list[int], dict[str, float]]:
     """``write_datasets`` for one file."""
-    return write_datasets([(specs, dest)], params, seed, dt, workers, desc)[0]
+    return write_datasets([(specs, dest)], params, seed, dt, workers, desc, remote)[0]

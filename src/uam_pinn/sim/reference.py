@@ -24,9 +24,8 @@ from typing import Callable
 import numpy as np
 from scipy.interpolate import BPoly
 
-from uam_pinn.vehicle import KT_TO_FPS
-
-G = 32.174
+from uam_pinn.physics.constants import G_FTPS2 as G
+from uam_pinn.physics.constants import KT_TO_FPS
 
 
 @dataclass

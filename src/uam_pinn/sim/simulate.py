@@ -27,8 +27,14 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from uam_pinn.data.schema import STATES
+from uam_pinn.physics.constants import KT_TO_FPS, RHO_SEA_LEVEL
 from uam_pinn.physics.eom import state_derivative
-from uam_pinn.physics.frames import dcm_from_trig, euler_trig, ned_to_body, rotate_ned_to_body
+from uam_pinn.physics.frames import (
+    dcm_from_trig,
+    euler_trig,
+    ned_to_body,
+    rotate_ned_to_body,
+)
 from uam_pinn.sim.controller import CascadeController, ReferenceSample
 from uam_pinn.sim.reference import RunPlan, build_reference
 from uam_pinn.sim.turbulence import (
@@ -37,14 +43,13 @@ from uam_pinn.sim.turbulence import (
     DrydenFilter,
     one_minus_cosine_gusts,
 )
-from uam_pinn.vehicle import (
-    KT_TO_FPS,
+from uam_pinn.sim.vehicle import (
     Effectors,
     LiftCruiseVehicle,
+    air_data,
+    airframe_forces_moments,
     forces_moments,
     pusher_omega_for_thrust,
-    airframe_forces_moments,
-    air_data,
 )
 
 #: Steps over which the Dryden filter coefficients (intensity, scale length, L / V time
@@ -121,7 +126,7 @@ def trim_state(vehicle: LiftCruiseVehicle, plan: RunPlan, wind_ned: np.ndarray
         return state, Effectors(np.full((1, n_rot), omega), np.zeros(1), np.zeros((1, 3)))
     # Wing-borne: angle of attack from CL = W / (q S) at the air-relative speed.
     v_air = float(np.hypot(plan.vel[0, 0] - wind_ned[0], plan.vel[0, 1] - wind_ned[1]))
-    rho = 0.0023769
+    rho = RHO_SEA_LEVEL
     cl = vehicle.weight / (0.5 * rho * v_air ** 2 * vehicle.wing_area)
     # Capped at 11 deg (the controller's limit, 4 deg below stall); any lift still missing at
     # a slow start is the rotors' job within the first seconds.

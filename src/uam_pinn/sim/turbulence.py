@@ -18,8 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-#: Knots to ft/s (1 kt = 1852 m/h, 1 ft = 0.3048 m).
-KT_TO_FPS = 1852.0 / 3600.0 / 0.3048
+from uam_pinn.physics.constants import KT_TO_FPS
 
 #: Wind speed at 20 ft (kt) that sets the low-altitude turbulence intensity, MIL-F-8785C.
 #: An out-of-distribution "extreme" level is deliberately absent: callers scale "severe" by a

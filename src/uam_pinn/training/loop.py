@@ -16,37 +16,18 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import pandas as pd
 import torch
 
-from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
-from uam_pinn.models.ensemble import Activation, BatchedMLP, GaussianHead, MeanHead
-from uam_pinn.models.pinn import (
-    DataLoss,
-    Normalisation,
-    PairBatch,
-    PhysicsDerivative,
-    StatePredictor,
-    Target,
-    loss_terms,
-)
+from uam_pinn.models.config import ModelConfig, build_predictor
+from uam_pinn.models.options import DataLoss, PhysicsDerivative
+from uam_pinn.models.pinn import Normalisation, PairBatch, StatePredictor, loss_terms
 from uam_pinn.physics.eom import RigidBody
+from uam_pinn.training.pairs import PairData
 
 LOSS_NAMES = ("data", "trans", "rot", "total")
 
 
-@dataclass(frozen=True)
-class ModelConfig:
-    """Architecture and output parameterisation of every member."""
-
-    hidden: tuple[int, ...] = (128, 128)
-    activation: str = Activation.relu.value
-    target: str = Target.delta.value
-    horizon_steps: int = 1
-    variance_head: bool = True  # False: mean-only outputs (the standard NN baseline)
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TrainConfig:
     """Optimisation settings of one training run."""
 
@@ -60,100 +41,6 @@ class TrainConfig:
     bootstrap: bool = False
     seed: int = 42
     dt_s: float = 0.005
-
-
-@dataclass
-class PairData:
-    """Training pairs (physical units) with their segment of origin, as CPU tensors."""
-
-    s_t: torch.Tensor
-    s_next: torch.Tensor
-    sdot_t: torch.Tensor
-    fm_next: torch.Tensor
-    fm_t: torch.Tensor
-    segment: torch.Tensor  # (N,) segment index 0..n_segments-1
-    sdot_next: torch.Tensor | None = None  # recorded derivative at t + h (residual scale only)
-
-    def __len__(self) -> int:
-        return self.s_t.shape[0]
-
-    def batch(self, idx: torch.Tensor) -> PairBatch:
-        return PairBatch(self.s_t[idx], self.s_next[idx], self.sdot_t[idx], self.fm_next[idx],
-                         self.fm_t[idx])
-
-
-def make_pairs(df: pd.DataFrame, horizon_steps: int, stride: int,
-               n_segments: int | None = None) -> PairData:
-    """Pairs (s_t, s_{t+h}) that never cross a segment boundary, every ``stride`` samples.
-
-    Args:
-        df: processed split (columns: segment_id, the states, ``<state>_dot``, X..N), rows of a
-            segment contiguous and in time order.
-        horizon_steps: h in samples.
-        stride: keep every stride-th start sample.
-        n_segments: use only the first n segments (sorted by id), all if None.
-    """
-    ids = np.sort(df["segment_id"].unique())
-    if n_segments is not None:
-        ids = ids[:n_segments]
-    parts = {k: [] for k in ("s_t", "s_next", "sdot_t", "fm_next", "fm_t", "segment", "sdot_next")}
-    for k, (_, seg) in enumerate(df[df["segment_id"].isin(ids)].groupby("segment_id", sort=True)):
-        s = seg[list(STATES)].to_numpy()
-        sd = seg[list(STATE_DOTS)].to_numpy()
-        fm = seg[list(FORCES_MOMENTS)].to_numpy()
-        n = len(seg) - horizon_steps
-        if n <= 0:
-            raise ValueError(f"horizon_steps {horizon_steps} is not shorter than segment "
-                             f"{seg['segment_id'].iloc[0]} ({len(seg)} samples)")
-        start = np.arange(0, n, stride)
-        parts["s_t"].append(s[start])
-        parts["s_next"].append(s[start + horizon_steps])
-        parts["sdot_t"].append(sd[start])
-        parts["sdot_next"].append(sd[start + horizon_steps])
-        parts["fm_next"].append(fm[start + horizon_steps])
-        parts["fm_t"].append(fm[start])
-        parts["segment"].append(np.full(len(start), k))
-    tensors = {k: torch.from_numpy(np.concatenate(v)) for k, v in parts.items()}
-    return PairData(**{k: (v.float() if k != "segment" else v.long()) for k, v in tensors.items()})
-
-
-def normalisation_from(scaler_json: dict, pairs: PairData,
-                       residual_scale: str = "derivative") -> Normalisation:
-    """Input scaler from ``scaler.json``, increment std from the training pairs.
-
-    ``residual_scale`` picks what the physics residual is divided by (``Normalisation.deriv_std``):
-    'derivative' = the training std of each state derivative (DESIGN.md), 'increment' = the
-    training std of the derivative's change over the horizon, s_dot(t+h) - s_dot(t). The
-    residual of a good predictor is of the size of that change, small against the derivative's
-    spread at h = 5 ms, so with 'derivative' the physics term is a small part of the loss
-    (0.02 against a data term of 0.27 on the default data) and with 'increment' it dominates;
-    the measured effect of each on the predictions is in the train_pinn issue notes.
-    """
-    cols = scaler_json["columns"]
-    lo = torch.tensor([cols[s]["min"] for s in STATES])
-    hi = torch.tensor([cols[s]["max"] for s in STATES])
-    half = torch.where(hi > lo, 0.5 * (hi - lo), torch.ones_like(hi))
-    delta_std = (pairs.s_next - pairs.s_t).double().std(dim=0).float()
-    if residual_scale == "derivative":
-        scale = torch.tensor([scaler_json["derivative_std"][d] for d in STATE_DOTS])
-    elif residual_scale == "increment":
-        if pairs.sdot_next is None:
-            raise ValueError("residual_scale 'increment' needs pairs made with sdot_next")
-        scale = (pairs.sdot_next - pairs.sdot_t).double().std(dim=0).float()
-    else:
-        raise ValueError(f"residual_scale must be 'derivative' or 'increment', got {residual_scale!r}")
-    # A derivative constant over the training split gets scale 1 rather than ~0 (no overflow).
-    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
-    return Normalisation(0.5 * (hi + lo), half, delta_std.clamp_min(1e-12), scale)
-
-
-def build_predictor(member_ids: list[int], model: ModelConfig, norm: Normalisation,
-                    seed: int) -> StatePredictor:
-    n = len(STATES)
-    body = BatchedMLP(member_ids, n, model.hidden, 2 * n if model.variance_head else n,
-                      Activation(model.activation), seed)
-    head = GaussianHead(body, n) if model.variance_head else MeanHead(body, n)
-    return StatePredictor(head, norm, Target(model.target))
 
 
 def member_indices(pairs: PairData, member_ids: list[int], cfg: TrainConfig, epoch: int,

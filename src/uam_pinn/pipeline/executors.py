@@ -18,11 +18,23 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
+from uam_pinn.errors import UserError
 
-class RayUnavailable(RuntimeError):
+
+class Executor(str, Enum):
+    """Where chunks and shards run (params ``*.executor``): worker processes here, or Ray tasks
+    (``pip install -e '.[ray]'``)."""
+
+    local = "local"
+    ray = "ray"
+
+
+class RayUnavailable(UserError, RuntimeError):
     """``executor: ray`` was asked for but Ray cannot be used; the message is one line."""
 
 
@@ -50,7 +62,7 @@ def ray_session(address: str | None, key: str) -> Iterator[Any]:
         if address in (None, "local"):
             ray.init(address="local", num_cpus=os.cpu_count() or 1, **opts)
         else:
-            package = str(Path(__file__).resolve().parent)
+            package = str(Path(__file__).resolve().parents[1])  # the uam_pinn package
             try:
                 ray.init(address=address, runtime_env={"py_modules": [package]}, **opts)
             except ConnectionError as err:
@@ -91,3 +103,24 @@ def map_tasks(fn: Callable[[Any], Any], jobs: Sequence[Any], *, address: str | N
             if on_result is not None:
                 on_result(i, results[i])
         return results
+
+
+@dataclass(frozen=True, kw_only=True)
+class RayMap:
+    """A task map for the library (``remote=`` of ``sim.dataset.write_datasets`` and
+    ``training.ensemble.train_ensemble``): ``RayMap(...)(fn, jobs, on_result=...)`` runs the
+    jobs as Ray tasks with ``num_cpus``/``num_gpus`` each. Building one checks that Ray is
+    installed, so a stage fails before any work."""
+
+    address: str | None
+    key: str  # the params key that chose Ray, named in errors
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+
+    def __post_init__(self) -> None:
+        require_ray(self.key)
+
+    def __call__(self, fn: Callable[[Any], Any], jobs: Sequence[Any],
+                 on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
+        return map_tasks(fn, jobs, address=self.address, key=self.key, num_cpus=self.num_cpus,
+                         num_gpus=self.num_gpus, on_result=on_result)

@@ -42,10 +42,10 @@ def _write(frame: pd.DataFrame, path: Path) -> None:
 
 def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: float | None,
             dt_s: float | None) -> int:
-    from uam_pinn.api import load_ensemble
     from uam_pinn.data.schema import STATES
-    from uam_pinn.rollout import rollout
-    from uam_pinn.serving import check_states, prediction_frame
+    from uam_pinn.evaluation.rollout import rollout
+    from uam_pinn.serving.api import load_ensemble
+    from uam_pinn.serving.registry import check_states, prediction_frame
 
     try:
         states = check_states(_read(input_path))

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from uam_pinn import uncertainty
+from uam_pinn.data.pairs import pair_starts
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES, UNITS
+from uam_pinn.evaluation import uncertainty
 from uam_pinn.models.predictor import Prediction, Predictor
 from uam_pinn.physics.eom import RigidBody, state_derivative
 
@@ -49,12 +50,7 @@ class EvalPairs:
 def eval_pairs(df: pd.DataFrame, horizon_steps: int, stride: int) -> EvalPairs:
     """Pairs every ``stride`` samples of each segment (rows contiguous, in time order)."""
     parts: dict[str, list] = {k: [] for k in EvalPairs.__dataclass_fields__}
-    for sid, seg in df.groupby("segment_id", sort=True):
-        n = len(seg) - horizon_steps
-        if n <= 0:
-            raise ValueError(f"segment {sid}: {len(seg)} samples, not longer than the horizon "
-                             f"({horizon_steps})")
-        i = np.arange(0, n, stride)
+    for _, sid, seg, i in pair_starts(df, horizon_steps, stride):
         s = seg[list(STATES)].to_numpy(np.float64)
         parts["s_t"].append(s[i])
         parts["s_next"].append(s[i + horizon_steps])

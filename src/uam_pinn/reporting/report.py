@@ -2,7 +2,7 @@
 
 Every number in the report comes from ``reports/metrics/*.json`` (and the optional Table 1 sweep
 ``reports/tables/table1.json``), so rerunning the pipeline with other parameters and then
-``python -m uam_pinn.report --reports-dir reports`` rewrites it. The paper's own numbers are
+``python -m uam_pinn.reporting.report --reports-dir reports`` rewrites it. The paper's own numbers are
 limited to :data:`PAPER`; values we do not have are written as "not available", never guessed.
 Each of the paper's claims (:data:`CLAIMS`) is checked against a stated threshold and gets one
 of the verdicts "holds", "does not hold" or "not measured".
@@ -34,7 +34,7 @@ LABELS = {"pinn": "PINN ensemble", "physics_free": "physics-free ensemble",
           "constant_velocity": "constant velocity"}
 SPLITS = {"test": "test split", "ood": "out-of-distribution split"}
 HOLDS, FAILS, UNMEASURED = "holds", "does not hold", "not measured"
-TABLE1_HINT = ("Table 1 sweep not run (`python -m uam_pinn.table1 run` writes "
+TABLE1_HINT = ("Table 1 sweep not run (`python -m uam_pinn.reporting.table1 run` writes "
                "reports/tables/table1.json and reports/tables/table1.md)")
 
 
@@ -346,7 +346,7 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
     lines = ["# uam-pinn: reproduction report", "",
              "Physics-Informed Neural Models for Uncertain Trajectory Prediction in Urban Air "
              "Mobility, reproduced on simulated eVTOL data. Generated from reports/metrics/*.json "
-             "by `python -m uam_pinn.report --reports-dir reports`; (n) marks normalised units.", ""]
+             "by `python -m uam_pinn.reporting.report --reports-dir reports`; (n) marks normalised units.", ""]
 
     def section(title: str, body: list[str]) -> None:
         lines.extend([f"## {title}", "", *body, ""])
@@ -420,7 +420,7 @@ def write_report(reports_dir: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line: ``python -m uam_pinn.report --reports-dir reports``."""
+    """Command line: ``python -m uam_pinn.reporting.report --reports-dir reports``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reports-dir", default=Path("reports"), type=Path)
     args = ap.parse_args(argv)

@@ -17,7 +17,7 @@ def load_ensemble(path_or_uri: str | Path) -> "Predictor":
     ``mlflow.db``. Returns a ``Predictor``: ``.predict(states)`` on (N, 12) physical states gives the mean and
     the epistemic / aleatoric / combined variances of the state one horizon later.
     """
-    from uam_pinn.models.predictor import load_predictor
+    from uam_pinn.models.loading import load_predictor
 
     if Path(path_or_uri).is_dir():
         return load_predictor(path_or_uri)
@@ -29,7 +29,7 @@ def load_ensemble(path_or_uri: str | Path) -> "Predictor":
     import mlflow.artifacts
     import yaml
 
-    from uam_pinn.tracking import tracking_uri
+    from uam_pinn.serving.tracking_uri import tracking_uri
 
     with tempfile.TemporaryDirectory(prefix="uam-pinn-model-") as tmp:
         # The model folder artifact (safetensors + JSON) is read directly: nothing from the

@@ -23,10 +23,10 @@ import numpy as np
 
 from uam_pinn.physics.atmosphere import density
 from uam_pinn.physics.backend import rowwise_matmul, stack
-from uam_pinn.physics.eom import G_FTPS2, RigidBody
+from uam_pinn.physics.constants import G_FTPS2
+from uam_pinn.physics.eom import RigidBody
 
 RPM_TO_RADPS = 2.0 * np.pi / 60.0
-KT_TO_FPS = 1.6878098571
 
 
 @dataclass(frozen=True)

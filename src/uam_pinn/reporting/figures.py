@@ -8,6 +8,8 @@ picks the median-error test segment of each regime, never the best one).
 
 from __future__ import annotations
 
+from typing import Any
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -183,12 +185,18 @@ def error_vs_horizon(horizons: list[float], errors: dict[str, list[float]], titl
     return fig
 
 
-def loss_curves(history, title: str) -> plt.Figure:
-    """Fig. 8a/8b: member-mean data, translational, rotational and total loss per epoch, with
-    +/- one member std, from a ``reports/plots/pinn_loss.csv`` table (epoch 0 = before training).
+def fig08_loss(history: Any, title: str,
+               names: tuple[str, ...] = ("data", "trans", "rot", "total")) -> plt.Figure:
+    """Paper Fig. 8 (and 8a/8b of Table 1): each loss term per epoch, member mean with a band of
+    +/- one member std (epoch 0 = before training; log scale where the band stays positive).
+
+    Args:
+        history: the ``loss_rows`` table (``reports/plots/<model>_loss.csv``): ``epoch`` and
+            ``<name>_mean`` / ``<name>_std`` per loss term.
+        names: loss terms, one panel each.
     """
-    names = ("data", "trans", "rot", "total")
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.6))
+    axes = np.atleast_1d(axes)
     for ax, name in zip(axes, names):
         mean, std = history[f"{name}_mean"].to_numpy(), history[f"{name}_std"].to_numpy()
         ax.plot(history["epoch"], mean, lw=1.5, label="member mean")

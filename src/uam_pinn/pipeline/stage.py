@@ -1,14 +1,12 @@
-"""Shared CLI plumbing for the stage scripts: one-line errors and exit codes."""
+"""The stage scripts' CLI wrapper: one-line errors and exit codes."""
 
 from __future__ import annotations
 
 import sys
 from typing import Callable
 
+from uam_pinn.errors import UserError
 from uam_pinn.io import OutputError
-from uam_pinn.params import ParamsError
-from uam_pinn.ray_tasks import RayUnavailable
-from uam_pinn.tracking import TrackingUnavailable
 
 
 def _one_line(err: BaseException) -> str:
@@ -29,14 +27,15 @@ def _close_progress_bars() -> None:
 
 
 def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
-    """Run a stage's ``main``; known user errors print one line on stderr and exit 2.
+    """Run a stage's ``main``; user errors (``UserError``, and the ``ValueError`` of bad
+    values) print one line on stderr and exit 2.
 
     Any ``OSError`` (permission denied, disk full, a file where a folder should be, on an input
     or an output path) is one of them: the line names the path and the system's reason.
     """
     try:
         return main(argv)
-    except (ParamsError, OSError, ValueError, TrackingUnavailable, RayUnavailable) as err:
+    except (UserError, OSError, ValueError) as err:
         _close_progress_bars()
         print(f"error: {_one_line(err)}", file=sys.stderr)
         return 2

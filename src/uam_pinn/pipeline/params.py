@@ -10,17 +10,29 @@ from __future__ import annotations
 
 import math
 import re
-from pathlib import Path
 from collections.abc import Hashable
+from enum import Enum
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from uam_pinn.data.filtering import DerivativeMethod
 from uam_pinn.data.schema import REFERENCES, REGIMES, TURBULENCE_LEVELS
+from uam_pinn.errors import UserError
+from uam_pinn.models.options import (
+    Activation,
+    CovarianceType,
+    DataLoss,
+    PhysicsDerivative,
+    Target,
+)
+from uam_pinn.pipeline.executors import Executor
+from uam_pinn.training.options import Device, ResidualScale
 
 
-class ParamsError(ValueError):
+class ParamsError(UserError, ValueError):
     """A parameter file that cannot be used; the message is one line."""
 
 
@@ -43,9 +55,15 @@ Range = Annotated[list[NonNegFloat], Field(min_length=2, max_length=2)]
 PositiveRange = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
 
 
+def choices(options: type[Enum]) -> Any:
+    """The string values of a library Enum as a ``Literal`` type: params validation and the
+    library share one definition of each string option, and params stay plain strings."""
+    return Literal[tuple(o.value for o in options)]  # type: ignore[valid-type]
+
+
 #: Where chunks/shards run: worker processes on this machine, or Ray tasks (``pip install -e
 #: '.[ray]'``).
-Executor = Literal["local", "ray"]
+ExecutorChoice = choices(Executor)
 #: Ray cluster to join: null starts a local Ray instance for the stage (stopped after it),
 #: "auto" joins the cluster this machine is a node of, "ray://HOST:10001" connects a Ray Client.
 RayAddress = Annotated[str | None, Field(min_length=1, pattern=r"^(auto|local|ray://\S+|[\w.-]+:\d+)$")]
@@ -173,7 +191,7 @@ class SimulateParams(_Section):
     glitches: GlitchParams = GlitchParams()
     chunk_size: Annotated[int, Field(ge=1, le=5000)] = 600
     workers: Annotated[int, Field(ge=1, le=64)] = 2
-    executor: Executor = "local"
+    executor: ExecutorChoice = "local"
     ray_address: RayAddress = None
     ray_cpus_per_chunk: Annotated[float, Field(gt=0.0, le=256.0)] = 1.0
 
@@ -216,7 +234,7 @@ class FilterParams(_Section):
 class DerivativeParams(_Section):
     """Numerical differentiation of the cleaned states (``<state>_dot_num``)."""
 
-    method: Literal["central", "savgol"] = "savgol"
+    method: choices(DerivativeMethod) = "savgol"
     window: Annotated[int, Field(ge=3, le=1001)] = 11
     order: Annotated[int, Field(ge=1, le=6)] = 3
 
@@ -240,10 +258,10 @@ class ModelParams(_Section):
     """Architecture and output of every network (PINN members, physics-free members, NN)."""
 
     hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1, max_length=8)] = [128, 128]
-    activation: Literal["relu", "tanh", "silu", "gelu"] = "relu"
-    target: Literal["delta", "absolute"] = "delta"
+    activation: choices(Activation) = "relu"
+    target: choices(Target) = "delta"
     horizon_steps: Annotated[int, Field(ge=1)] = 1
-    data_loss: Literal["nll", "beta_nll", "mse"] = "nll"
+    data_loss: choices(DataLoss) = "nll"
     beta: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
 
 
@@ -251,8 +269,8 @@ class PhysicsParams(_Section):
     """Physics loss: L = L_data + lambda (L_trans + L_rot)."""
 
     lam: Annotated[float, Field(ge=0.0, le=1e6)] = 1.0
-    derivative: Literal["jvp", "finite_difference"] = "jvp"
-    residual_scale: Literal["increment", "derivative"] = "derivative"
+    derivative: choices(PhysicsDerivative) = "jvp"
+    residual_scale: choices(ResidualScale) = "derivative"
 
 
 class EnsembleParams(_Section):
@@ -262,7 +280,7 @@ class EnsembleParams(_Section):
     shards: Annotated[int, Field(ge=1, le=1000)] = 2
     workers: Annotated[int, Field(ge=1, le=64)] = 1
     bootstrap: bool = False
-    executor: Executor = "local"
+    executor: ExecutorChoice = "local"
     ray_address: RayAddress = None
     ray_cpus_per_shard: Annotated[float, Field(gt=0.0, le=256.0)] = 1.0
     ray_gpus_per_shard: Annotated[float, Field(ge=0.0, le=16.0)] = 0.0
@@ -284,7 +302,7 @@ class TrainParams(_Section):
     batch_size: Annotated[int, Field(ge=1, le=1_000_000)] = 256
     stride: Annotated[int, Field(ge=1)] = 100
     n_segments: Annotated[int, Field(ge=1)] = 1000
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    device: choices(Device) = "auto"
     threads: Annotated[int, Field(ge=0, le=256)] = 0
 
 
@@ -292,7 +310,7 @@ class GmrParams(_Section):
     """Gaussian mixture regression baseline (scikit-learn ``GaussianMixture`` fit by EM)."""
 
     n_components: Annotated[int, Field(ge=1, le=256)] = 8
-    covariance_type: Literal["full", "diag"] = "full"
+    covariance_type: choices(CovarianceType) = "full"
     max_samples: Annotated[int, Field(ge=10, le=10_000_000)] = 20_000
     max_iter: Annotated[int, Field(ge=1, le=10_000)] = 300
     reg_covar: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-6

@@ -20,8 +20,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from uam_pinn.data.schema import STATES
+from uam_pinn.evaluation.uncertainty import interval_z
 from uam_pinn.models.predictor import Predictor
-from uam_pinn.uncertainty import interval_z
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Input: a DataFrame with the 12 states in physical units (columns ``schema.STATES
 rad/s, rad). Output per state ``<s>_mean``, ``<s>_sigma_epistemic``, ``<s>_sigma_aleatoric``
 and ``<s>_sigma_combined`` of the state ``horizon_steps`` x 5 ms later (Eqs. 11 and 14).
 The model folder (safetensors + config.json) travels as an artifact; normalisation is inside.
-The model's code is ``uam_pinn.pyfunc_model``, logged from code: loading runs that file, never
+The model's code is ``uam_pinn.serving.pyfunc_model``, logged from code: loading runs that file, never
 unpickles an object.
 Bad input (missing columns, wrong row length, non-numeric, NaN/inf, no rows) raises
 ``MlflowException`` with INVALID_PARAMETER_VALUE, which the scoring server answers with HTTP 400
@@ -98,10 +98,9 @@ def register_and_promote(model_uri: str, tracking_uri: str, score: float,
                          run_id: str) -> dict:
     """Register a new version; move the champion alias to it only if ``score`` (lower is
     better, ``DECIDING_METRIC``) beats the current champion's. Returns the decision."""
+    import mlflow
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
-
-    import mlflow
 
     mlflow.set_tracking_uri(tracking_uri)
     client = MlflowClient(tracking_uri)

@@ -1,7 +1,7 @@
 """Paper Table 1 and Fig. 8a/8b: configurations queued as DVC experiments, then collected.
 
-    python -m uam_pinn.table1 run [--jobs 1]    # queue the configurations and run the queue
-    python -m uam_pinn.table1 collect           # write reports/tables/table1.{md,csv,json}
+    python -m uam_pinn.reporting.table1 run [--jobs 1]    # queue the configurations and run the queue
+    python -m uam_pinn.reporting.table1 collect           # write reports/tables/table1.{md,csv,json}
                                                 # and reports/figures/fig08{a,b}_*.png
 
 The paper's Table 1 compares configurations by dataset size, epochs, learning rate, nodes and
@@ -141,11 +141,11 @@ def loss_history(root: Path, rev: str) -> pd.DataFrame:
 
 def write(root: Path, rows: list[dict], revs: dict[str, str], reports: Path) -> None:
     """table1.{md,csv,json} and Fig. 8a (initial) / 8b (optimal) loss curves."""
-    from uam_pinn.figures import loss_curves
+    from uam_pinn.reporting.figures import fig08_loss
 
     frame = pd.DataFrame(rows)
     io.write_text(reports / "tables" / "table1.csv", frame.to_csv(index=False))
-    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.table1 run`). ITL: "
+    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.reporting.table1 run`). ITL: "
             "member-mean total loss before training; FTL: after the last epoch. The paper's "
             "values are not available to this project; the losses would differ anyway (data, "
             "normalisation, delta target, NLL).")
@@ -154,7 +154,7 @@ def write(root: Path, rows: list[dict], revs: dict[str, str], reports: Path) -> 
     io.write_json(reports / "tables" / "table1.json", {"rows": rows})
     for tag, name, what in (("a", INITIAL, "initial"), ("b", OPTIMAL, "optimised")):
         if name in revs:
-            fig = loss_curves(loss_history(root, revs[name]),
+            fig = fig08_loss(loss_history(root, revs[name]),
                               f"Fig. 8{tag}: PINN losses, {what} configuration ({name})")
             io.save_figure(fig, reports / "figures" / f"fig08{tag}_{what}.png")
 
@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             rows, revs = collect_rows(args.repo, list(CONFIGS))
             if not rows:
                 raise RuntimeError("no Table 1 experiments found (run `python -m "
-                                   "uam_pinn.table1 run` first)")
+                                   "uam_pinn.reporting.table1 run` first)")
             write(args.repo, rows, revs, args.repo / args.reports_dir)
             print(f"wrote {args.reports_dir / 'tables' / 'table1.md'} ({len(rows)} configurations)")
     except (RuntimeError, TimeoutError, ValueError) as err:

@@ -46,30 +46,3 @@ def fig02_profiles(segments: dict[str, pd.DataFrame]) -> plt.Figure:
                  "per regime the segment of median mean airspeed")
     fig.tight_layout()
     return fig
-
-
-def fig08_loss(history: np.ndarray, names: tuple[str, ...], title: str) -> plt.Figure:
-    """Paper Fig. 8: loss evolution of the data and physics terms over epochs.
-
-    Args:
-        history: (epochs + 1, members, len(names)) per-member losses; epoch 0 is the initial
-            loss before any step. Lines are the member mean, bands the min-max over members.
-        names: loss names in the last axis (data, trans, rot, total).
-    """
-    epochs = np.arange(history.shape[0])
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6))
-    for ax, k in zip(np.atleast_1d(axes), range(len(names))):
-        vals = history[:, :, k]
-        ax.plot(epochs, vals.mean(axis=1), lw=1.5, label="member mean")
-        ax.fill_between(epochs, vals.min(axis=1), vals.max(axis=1), alpha=0.25,
-                        label="min-max over members")
-        ax.set_title(names[k])
-        ax.set_xlabel("epoch (0 = before training)")
-        ax.grid(alpha=0.3)
-        if np.all(vals > 0):
-            ax.set_yscale("log")
-    np.atleast_1d(axes)[0].set_ylabel("loss (dimensionless)")
-    np.atleast_1d(axes)[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return fig

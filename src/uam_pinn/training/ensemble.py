@@ -1,0 +1,209 @@
+"""Train a whole ensemble: the PINN and its network baselines differ only in their spec.
+
+The specs (``EnsembleSpec``) are built from params by ``uam_pinn.pipeline.train_config``: the PINN
+ensemble, the physics-free ensemble (the PINN spec with lambda = 0) and the standard NN (one
+mean-only member, MSE, lambda = 0).
+
+Shards run in worker processes (``spec.workers``), one after another, or through ``remote`` (a
+task map such as ``uam_pinn.pipeline.executors.RayMap``); each is resumable from its
+checkpoint (keyed by the spec and the training data, so a changed run starts afresh). For the
+same seeds and the same torch thread count per shard (``spec.threads``) every executor gives
+the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
+from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments
+from uam_pinn.models import store
+from uam_pinn.models.config import ModelConfig
+from uam_pinn.models.pinn import Normalisation
+from uam_pinn.sim.vehicle import LiftCruiseVehicle
+from uam_pinn.training.loop import LOSS_NAMES, TrainConfig, train_shard
+from uam_pinn.training.pairs import PairData, make_pairs, normalisation_from
+
+COLUMNS = ("segment_id",) + STATES + STATE_DOTS + FORCES_MOMENTS
+
+#: Runs ``fn`` over ``jobs`` elsewhere, results in job order, ``on_result(i, result)`` as each
+#: arrives; ``num_cpus`` / ``num_gpus`` per task as attributes (``pipeline.executors.RayMap``).
+TaskMap = Callable[..., list]
+
+
+@dataclass(frozen=True, kw_only=True)
+class EnsembleSpec:
+    """Everything that defines one trained ensemble (besides the data and where it runs)."""
+
+    name: str
+    model: ModelConfig
+    train: TrainConfig
+    members: int
+    shards: int
+    workers: int
+    stride: int
+    n_segments: int
+    residual_scale: str
+    device: str
+    threads: int
+
+    def shard_members(self) -> list[list[int]]:
+        per = self.members // self.shards
+        return [list(range(k * per, (k + 1) * per)) for k in range(self.shards)]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ShardJob:
+    """One shard's training job, as sent to a worker process or a remote task."""
+
+    shard: int
+    member_ids: list[int]
+    pairs: PairData
+    norm: Normalisation
+    model: ModelConfig
+    train: TrainConfig
+    checkpoint: Path | None
+    device: str
+    threads: int
+    label: str
+
+
+
+
+def pick_device(choice: str) -> str:
+    if choice == "cuda" and not torch.cuda.is_available():
+        raise ValueError("train.device = 'cuda' but no CUDA device is available; use 'auto' or 'cpu'")
+    return "cuda" if choice in ("auto", "cuda") and torch.cuda.is_available() else "cpu"
+
+
+def _fit_shard(job: ShardJob) -> tuple[int, torch.nn.Module, np.ndarray, float]:
+    """Train one shard (a local process or a remote task): (shard, predictor, history, wall s)."""
+    torch.set_num_threads(job.threads)
+    from tqdm import tqdm
+
+    ckpt = job.checkpoint
+    if ckpt is not None:  # a Ray node without the driver's disk trains without a checkpoint
+        try:
+            ckpt.parent.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            ckpt = None
+    t0 = time.perf_counter()
+    with tqdm(total=job.train.epochs, desc=f"{job.label} shard {job.shard} "
+              f"({len(job.member_ids)} members)", unit="epoch", position=job.shard,
+              leave=True) as bar:
+        predictor, history = train_shard(job.member_ids, job.pairs, job.norm,
+                                         LiftCruiseVehicle().body, job.model, job.train, ckpt,
+                                         pick_device(job.device), bar.update)
+    return job.shard, predictor, history, time.perf_counter() - t0
+
+
+def _train_one(job: ShardJob, out_dir: Path) -> tuple[int, np.ndarray, float]:
+    """Local worker: train a shard and write its file."""
+    shard, predictor, history, wall = _fit_shard(job)
+    store.save_shard(out_dir, shard, predictor)
+    return shard, history, wall
+
+
+def _train_remote(jobs: list[ShardJob], out_dir: Path, remote: TaskMap
+                  ) -> list[tuple[int, np.ndarray, float]]:
+    """Shards as remote tasks; the driver writes each shard's file as it arrives."""
+
+    def arrived(_: int, result: tuple) -> None:
+        store.save_shard(out_dir, result[0], result[1])
+
+    results = remote(_fit_shard, jobs, on_result=arrived)
+    return [(shard, history, wall) for shard, _, history, wall in results]
+
+
+def train_ensemble(spec: EnsembleSpec, data_dir: Path, out_dir: Path, ckpt_dir: Path,
+                   only_shard: int | None = None, extra_config: dict | None = None, *,
+                   remote: TaskMap | None = None) -> dict:
+    """Train (all or one) shards of ``spec``; returns histories, timings and sizes.
+
+    Writes ``out_dir/shard_KKK.safetensors`` per shard and, when all shards are trained,
+    ``out_dir/config.json`` (architecture, seeds, normalisation, scaler hash, the spec).
+    """
+    train_path = data_dir / "train.parquet"
+    open_segments(train_path, COLUMNS)
+    df = pd.read_parquet(train_path, columns=list(COLUMNS))
+    check_finite(df, train_path, COLUMNS[1:])
+    scaler_path = data_dir / "scaler.json"
+    scaler = load_scaler_json(scaler_path, df, train_path)
+    pairs = make_pairs(df, spec.model.horizon_steps, spec.stride, spec.n_segments)
+    norm = normalisation_from(scaler, pairs, spec.residual_scale)
+    shards = spec.shard_members()
+    if only_shard is not None and not 0 <= only_shard < spec.shards:
+        raise ValueError(f"--shard {only_shard}: must be in 0..{spec.shards - 1}")
+    todo = range(spec.shards) if only_shard is None else [only_shard]
+    # The spec holds nothing about where shards run, so a run resumes on any executor.
+    key = hashlib.sha256(json.dumps([asdict(spec), store.sha256_file(train_path)],
+                                    default=str).encode()).hexdigest()[:16]
+    ckpt_root = ckpt_dir / key
+    ckpt_root.mkdir(parents=True, exist_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = pick_device(spec.device)
+    workers = min(spec.workers, len(todo))
+    if remote is not None:
+        threads = spec.threads or max(1, int(getattr(remote, "num_cpus", 1)))
+    else:
+        threads = spec.threads or max(1, (os.cpu_count() or 1) // workers)
+    # A remote task picks its own device (a GPU node may differ from the driver): pass the choice.
+    task_device = spec.device if remote is not None else device
+    jobs = [ShardJob(shard=k, member_ids=shards[k], pairs=pairs, norm=norm, model=spec.model,
+                     train=spec.train, checkpoint=ckpt_root / f"shard_{k:03d}.ckpt",
+                     device=task_device, threads=threads, label=spec.name) for k in todo]
+    t0 = time.perf_counter()
+    if remote is not None:
+        results = _train_remote(jobs, out_dir, remote)
+    elif workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(_train_one, jobs, [out_dir] * len(jobs)))
+    else:
+        results = [_train_one(j, out_dir) for j in jobs]
+    wall = time.perf_counter() - t0
+    if only_shard is None:
+        store.save_config(out_dir, spec.model, norm, spec.members, shards, spec.train.seed,
+                          store.sha256_file(scaler_path),
+                          {"kind": spec.name, "lambda": spec.train.lam,
+                           "train": asdict(spec.train), "n_pairs": len(pairs),
+                           "stride": spec.stride, "n_segments": spec.n_segments,
+                           **(extra_config or {})})
+    history = np.concatenate([h for _, h, _ in sorted(results, key=lambda r: r[0])], axis=1)
+    return {"history": history, "wall_s": wall, "n_pairs": len(pairs), "device": device,
+            "member_samples_per_s": len(pairs) * spec.train.epochs * history.shape[1] / wall}
+
+
+def loss_rows(history: np.ndarray) -> list[dict]:
+    """Per-epoch member mean and std of each loss term (rows for ``dvc plots``)."""
+    rows = []
+    for e in range(history.shape[0]):
+        row: dict = {"epoch": e}
+        for k, name in enumerate(LOSS_NAMES):
+            row[f"{name}_mean"] = float(history[e, :, k].mean())
+            row[f"{name}_std"] = float(history[e, :, k].std())
+        rows.append(row)
+    return rows
+
+
+def loss_metrics(history: np.ndarray, info: dict) -> dict:
+    """Table 1's ITL (epoch 0, before any step) and FTL (last epoch), member means."""
+    total = LOSS_NAMES.index("total")
+    metrics = {"ITL": float(history[0, :, total].mean()),
+               "FTL": float(history[-1, :, total].mean()),
+               "FTL_member_std": float(history[-1, :, total].std()),
+               "wall_time_s": info["wall_s"], "n_pairs": info["n_pairs"],
+               "member_samples_per_s": info["member_samples_per_s"]}
+    for k, name in enumerate(LOSS_NAMES):
+        metrics[f"final_{name}"] = float(history[-1, :, k].mean())
+    return metrics
