@@ -301,3 +301,22 @@ stages:
           cache: false
       - reports/tables/table2.md:
           cache: false
+  sync_tracking:
+    # Always runs, last: logs a run (tagged restored) for each stage of dvc.lock that the
+    # tracking DB lacks and re-registers the model when the registry lacks it (see the stage).
+    cmd: python stages/sync_tracking.py --params params.yaml
+    always_changed: true
+    deps:
+      - stages/sync_tracking.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/tracking/restore.py
+      - src/uam_pinn/serving/registry.py
+      - src/uam_pinn/training/options.py
+      - reports/REPORT.md

@@ -54,7 +54,7 @@ preprocess:
 model:                      # every network: PINN members, physics-free members, standard NN
   hidden: [128, 128]        # paper: two hidden layers of 128
   activation: relu
-  target: delta             # delta: predict (s_{t+h} - s_t)/std (DESIGN.md); absolute: the paper's literal reading
+  target: delta             # delta: predict (s_{t+h} - s_t)/std (docs/design.md); absolute: the paper's literal reading
   horizon_steps: 1          # h = 1 x 5 ms, the paper's next-step prediction
   data_loss: nll            # nll (paper Eq. 13) | beta_nll | mse
   beta: 0.5                 # beta-NLL exponent (only for data_loss: beta_nll)
@@ -62,7 +62,7 @@ model:                      # every network: PINN members, physics-free members,
 physics:
   lam: 1.0                  # lambda: L = L_data + lam (L_trans + L_rot); 0 = physics-free
   derivative: jvp           # jvp (default) | finite_difference (ablation)
-  residual_scale: derivative  # residual / training std of s_dot (DESIGN.md). 'increment' divides by the
+  residual_scale: derivative  # residual / training std of s_dot (docs/design.md). 'increment' divides by the
                             # std of s_dot(t+h) - s_dot(t) instead; with lam = 1 that made one-step errors
                             # worse than lam = 0 (x MAE 0.65 vs 0.42 of persistence, 4 members, 15 epochs)
 

@@ -7,21 +7,16 @@
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import pandas as pd
-from tqdm import tqdm
 
 from uam_pinn import io
 from uam_pinn.data import preprocess as pre
 from uam_pinn.data.filtering import DerivativeMethod
 from uam_pinn.data.schema import SEGMENT_COLUMNS
-from uam_pinn.data.split import stratified_split
 from uam_pinn.data.validate import open_segments
 from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
@@ -40,42 +35,20 @@ def main(argv: list[str] | None = None) -> int:
     raw = {name: args.raw_dir / f"{name}.parquet" for name in ("segments", "ood")}
     for path in raw.values():  # fail on bad input before any work or output
         open_segments(path, SEGMENT_COLUMNS)
-    cfg = pre.FilterConfig(pp.filter.window, pp.filter.k, pp.filter.max_flagged_fraction,
-                           pp.filter.smoothing_window, DerivativeMethod(pp.derivative.method),
-                           pp.derivative.window, pp.derivative.order,
-                           tuple(pp.filter.k_sweep), pp.filter.sweep_segments)
-    out, reports = args.out_dir, args.reports_dir
+    cfg = pre.FilterConfig(window=pp.filter.window, k=pp.filter.k,
+                           max_flagged_fraction=pp.filter.max_flagged_fraction,
+                           smoothing_window=pp.filter.smoothing_window,
+                           derivative=DerivativeMethod(pp.derivative.method),
+                           savgol_window=pp.derivative.window, savgol_order=pp.derivative.order,
+                           k_sweep=tuple(pp.filter.k_sweep),
+                           sweep_segments=pp.filter.sweep_segments)
+    reports = args.reports_dir
     with tracking.stage_run("preprocess", params={"base": params.base, "preprocess": pp},
                             required=params.tracking.required) as run:
         t0 = time.perf_counter()
-        # Work in a temporary folder beside the output, so a failure leaves no output folder.
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp.", dir=out.parent))
-        try:
-            stats = {}
-            for name, path in raw.items():
-                n_seg = pre.count_segments(path)
-                with tqdm(total=n_seg, desc=f"preprocess {name}", unit="seg") as bar:
-                    stats[name] = pre.pass_one(path, tmp / f"{name}.parquet", dt, cfg,
-                                               pp.chunk_segments, bar.update)
-            labels = pd.DataFrame(stats["segments"].labels).set_index("segment_id")
-            split = stratified_split(labels, pp.train_fraction, seed)
-            scaler = pre.fit_scaler(stats["segments"].labels, set(split.index[split == "train"]))
-            finals = {"train": out / "train.parquet", "test": out / "test.parquet",
-                      "ood": out / "ood.parquet"}
-            staged = {k: tmp / f"final_{k}.parquet" for k in finals}
-            rows = pre.pass_two(tmp / "segments.parquet", {k: staged[k] for k in ("train", "test")},
-                                split.to_dict(), scaler)
-            ood_ids = {lab["segment_id"]: "ood" for lab in stats["ood"].labels}
-            rows.update(pre.pass_two(tmp / "ood.parquet", {"ood": staged["ood"]}, ood_ids, scaler))
-            io.write_json(tmp / "scaler.json", scaler.to_json())
-            out.mkdir(parents=True, exist_ok=True)
-            for k in finals:  # all outputs complete: move them into place
-                os.replace(staged[k], finals[k])
-            os.replace(tmp / "scaler.json", out / "scaler.json")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-
+        res = pre.preprocess_files(raw, args.out_dir, cfg=cfg, chunk_segments=pp.chunk_segments,
+                                   train_fraction=pp.train_fraction, seed=seed, dt=dt)
+        stats, split, labels, rows = res.stats, res.split, res.labels, res.rows
         filt = pre.filter_table(stats["segments"])
         split_table = pd.crosstab([labels["regime"], labels["turbulence"]], split).reset_index()
         dropped = {name: len(s.dropped) for name, s in stats.items()}
@@ -101,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         metrics = {
             "n_train_segments": int((split == "train").sum()),
             "n_test_segments": int((split == "test").sum()),
-            "n_ood_segments": len(ood_ids),
+            "n_ood_segments": res.n_ood_segments,
             "rows_train": rows["train"], "rows_test": rows["test"], "rows_ood": rows["ood"],
             "segments_dropped": dropped["segments"], "segments_dropped_ood": dropped["ood"],
             "wall_time_s": time.perf_counter() - t0,

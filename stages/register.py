@@ -32,6 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model-dir", required=True, type=Path)
     ap.add_argument("--evaluation", required=True, type=Path)
     ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--restored", action="store_true",
+                    help="tag the run as restored (the sync_tracking stage re-registering a "
+                         "model whose register run is missing from the tracking DB)")
     args = ap.parse_args(argv)
     params = load_params(args.params)
     load_predictor(args.model_dir)  # refuse a broken model before anything is logged
@@ -39,14 +42,20 @@ def main(argv: list[str] | None = None) -> int:
         serving.DECIDING_METRIC, float("nan"))
     examples = open_segments(args.data_dir / "test.parquet", STATES).read_row_group(
         0, columns=list(STATES)).to_pandas().to_numpy()[:2]
-    with tracking.stage_run("register", {"base": params.base},
-                            required=params.tracking.required) as run:
+    digest = serving.model_digest(args.model_dir)
+    with tracking.stage_run("register", {"base": params.base}, tags={
+            "model_sha256": digest, **({"restored": "true"} if args.restored else {})},
+            required=params.tracking.required) as run:
         if run.run_id is None:  # tracking unreachable and not required: nothing to register
             decision = {"registered_version": None, "promoted": False,
                         "reason": "MLflow tracking unreachable; model not registered"}
         else:
-            uri = serving.log_ensemble(run.run_id, run.tracking_uri, args.model_dir, examples)
-            decision = serving.register_and_promote(uri, run.tracking_uri, score, run.run_id)
+            # The same files are registered once: a rerun reuses their version.
+            uri = None
+            if serving.find_version(run.tracking_uri, digest) is None:
+                uri = serving.log_ensemble(run.run_id, run.tracking_uri, args.model_dir, examples)
+            decision = serving.register_and_promote(uri, run.tracking_uri, score, run.run_id,
+                                                    digest)
             run.log_metrics({"registered_version": decision["registered_version"],
                              "promoted": float(decision["promoted"])})
     io.write_json(args.out, decision)

@@ -104,3 +104,11 @@ def subprocess_env() -> Callable[..., dict[str, str]]:
 # The end-to-end pipeline copies (``smoke``, ``make_pipeline_copy``), shared by the smoke and
 # reliability tests: session-scoped, so the smoke pipeline runs once per session.
 from pipeline import _pipeline_source, make_pipeline_copy, smoke  # noqa: E402,F401
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like)."""
+    for item in items:
+        parts = Path(str(item.fspath)).relative_to(REPO_ROOT / "tests").parts
+        if parts and parts[0] in ("integration", "e2e"):
+            item.add_marker(getattr(pytest.mark, parts[0]))

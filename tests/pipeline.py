@@ -60,6 +60,13 @@ def _ok(res: subprocess.CompletedProcess[str]) -> str:
     return res.stdout
 
 
+def dvc_status(root: Path, env: dict[str, str]) -> dict[str, Any]:
+    """``dvc status --json`` without the stages that are always changed by design
+    (``sync_tracking`` checks the MLflow DB, which DVC cannot see)."""
+    status = json.loads(_ok(_run(["dvc", "status", "--json"], root, env)))
+    return {k: v for k, v in status.items() if v != ["always changed"]}
+
+
 def _entries(items: list[Any]) -> list[str]:
     return [next(iter(e)) if isinstance(e, dict) else e for e in items or []]
 

@@ -9,6 +9,9 @@ stays at one chunk of segments whatever the data set size.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
@@ -32,13 +35,14 @@ from uam_pinn.data.schema import (
     STATE_DOTS,
     STATES,
 )
+from uam_pinn.data.split import stratified_split
 from uam_pinn.data.validate import DataError, check_finite, open_segments
 
 NUM_DOTS: tuple[str, ...] = tuple(f"{s}_num" for s in STATE_DOTS)  # x_dot_num, ...
 NORM: tuple[str, ...] = tuple(f"{s}_norm" for s in STATES)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FilterConfig:
     """Outlier filter and derivative settings (validated upstream by ``params``)."""
 
@@ -258,3 +262,57 @@ def filter_table(stats: PassOneStats) -> pd.DataFrame:
         "true_positive": stats.true_pos, "precision": precision, "recall": recall,
         "derivative_rms_diff": rms,
     }).set_index("signal")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PreprocessResult:
+    """What ``preprocess_files`` did: pass-1 statistics per input, the split of the training
+    file's segments, and the rows written per split."""
+
+    stats: dict[str, PassOneStats]
+    split: pd.Series  # segment_id -> "train" / "test"
+    labels: pd.DataFrame  # per kept training-file segment, indexed by segment_id
+    rows: dict[str, int]
+    n_ood_segments: int
+
+
+def preprocess_files(raw: dict[str, Path], out_dir: Path, *, cfg: FilterConfig,
+                     chunk_segments: int, train_fraction: float, seed: int, dt: float
+                     ) -> PreprocessResult:
+    """Raw ``segments`` and ``ood`` files -> ``out_dir/{train,test,ood}.parquet`` and
+    ``scaler.json`` (fitted on the training segments only).
+
+    Works in a temporary folder beside ``out_dir`` and moves the outputs into place only when
+    all of them are complete, so a failure leaves no partial output.
+    """
+    from tqdm import tqdm
+
+    from uam_pinn import io
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp.", dir=out_dir.parent))
+    try:
+        stats = {}
+        for name, path in raw.items():
+            with tqdm(total=count_segments(path), desc=f"preprocess {name}", unit="seg") as bar:
+                stats[name] = pass_one(path, tmp / f"{name}.parquet", dt, cfg, chunk_segments,
+                                       bar.update)
+        labels = pd.DataFrame(stats["segments"].labels).set_index("segment_id")
+        split = stratified_split(labels, train_fraction, seed)
+        scaler = fit_scaler(stats["segments"].labels, set(split.index[split == "train"]))
+        finals = {"train": out_dir / "train.parquet", "test": out_dir / "test.parquet",
+                  "ood": out_dir / "ood.parquet"}
+        staged = {k: tmp / f"final_{k}.parquet" for k in finals}
+        rows = pass_two(tmp / "segments.parquet", {k: staged[k] for k in ("train", "test")},
+                        split.to_dict(), scaler)
+        ood_ids = {lab["segment_id"]: "ood" for lab in stats["ood"].labels}
+        rows.update(pass_two(tmp / "ood.parquet", {"ood": staged["ood"]}, ood_ids, scaler))
+        io.write_json(tmp / "scaler.json", scaler.to_json())
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for k in finals:  # all outputs complete: move them into place
+            os.replace(staged[k], finals[k])
+        os.replace(tmp / "scaler.json", out_dir / "scaler.json")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return PreprocessResult(stats=stats, split=split, labels=labels, rows=rows,
+                            n_ood_segments=len(ood_ids))

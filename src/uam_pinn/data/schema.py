@@ -1,6 +1,6 @@
 """Column names, units and the state order used everywhere in the project.
 
-State order (DESIGN.md): NED position (ft), body velocity (ft/s), body rates (rad/s),
+State order (docs/design.md): NED position (ft), body velocity (ft/s), body rates (rad/s),
 Euler angles 3-2-1 (rad, psi unwrapped).
 """
 

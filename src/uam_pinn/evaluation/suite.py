@@ -95,13 +95,23 @@ def _check_scaled_by(folder: Path, model: Predictor, scaler_path: Path) -> None:
                              "data it was trained on")
 
 
-#: What the PINN and its network baselines must share for the comparison to be fair
-#: (fit.pinn_spec / physics_free_spec / standard_nn_spec): params key -> path in config.json.
-SHARED_TRAINING = {"model.hidden": ("model", "hidden"), "model.activation": ("model", "activation"),
-                   "model.target": ("model", "target"), "train.epochs": ("train", "epochs"),
-                   "train.lr": ("train", "lr"), "train.batch_size": ("train", "batch_size"),
-                   "train.stride": ("stride",), "train.n_segments": ("n_segments",),
-                   "base.seed": ("train", "seed"), "base.dt_s": ("train", "dt_s")}
+#: config.json fields in which the PINN's network baselines differ from it by design (the
+#: physics-free ensemble: lambda 0; the standard NN: one mean-only member trained with MSE).
+#: Everything else a network's config.json records under ``model`` and ``train``, its
+#: ``stride`` and ``n_segments``, must be the PINN's for the comparison to be fair.
+DIFFERS_BY_DESIGN = frozenset({"model.variance_head", "train.lam", "train.data_loss",
+                               "train.bootstrap"})
+
+
+def _training_fields(config: dict) -> dict[str, object]:
+    """A network's config.json as ``{"model.hidden": ..., "train.lr": ..., "stride": ...}``."""
+    out: dict[str, object] = {}
+    for section in ("model", "train"):
+        for key, value in (config.get(section) or {}).items():
+            out[f"{section}.{key}"] = value
+    for key in ("stride", "n_segments"):
+        out[key] = config.get(key)
+    return {k: v for k, v in out.items() if k not in DIFFERS_BY_DESIGN}
 
 
 def _config_value(config: dict, path: tuple[str, ...]) -> object:
@@ -112,14 +122,14 @@ def _config_value(config: dict, path: tuple[str, ...]) -> object:
 
 
 def _check_same_training(ref_dir: Path, ref: Predictor, folder: Path, model: Predictor) -> None:
-    """Refuse a network baseline trained with other model/train params than the PINN."""
-    ref_cfg, cfg = getattr(ref, "config", {}), getattr(model, "config", {})
-    for key, path in SHARED_TRAINING.items():
-        ours, theirs = _config_value(ref_cfg, path), _config_value(cfg, path)
-        if ours != theirs:
-            raise ValueError(f"{folder}: trained with {key} = {theirs!r}, {ref_dir} with "
-                             f"{ours!r}; every network must be trained with the same params "
-                             "(rerun train_pinn and train_baselines)")
+    """Refuse a network baseline trained with other model/train settings than the PINN."""
+    ours = _training_fields(getattr(ref, "config", {}))
+    theirs = _training_fields(getattr(model, "config", {}))
+    for key in sorted(ours.keys() | theirs.keys()):
+        if ours.get(key) != theirs.get(key):
+            raise ValueError(f"{folder}: trained with {key} = {theirs.get(key)!r} (config.json), "
+                             f"{ref_dir} with {ours.get(key)!r}; every network must be trained "
+                             "with the same params (rerun train_pinn and train_baselines)")
 
 
 def read_split(path: Path) -> pd.DataFrame:

@@ -1,4 +1,4 @@
-"""PINN losses: Gaussian NLL data term plus equation-of-motion residuals (DESIGN.md).
+"""PINN losses: Gaussian NLL data term plus equation-of-motion residuals (docs/design.md).
 
 The predictor maps the physical state s_t to a Gaussian over s_{t+h}. Along a trajectory the
 prediction moves as d s_hat(t+h)/dt = J_f(s_t) s_dot(t) (forward-mode AD with the recorded

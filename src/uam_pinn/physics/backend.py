@@ -2,7 +2,7 @@
 
 Only the handful of element-wise functions the physics needs are mapped; everything else is
 arithmetic that both libraries overload. Keeping one code path for both is what lets the
-simulator and the PINN loss share the equations of motion (DESIGN.md).
+simulator and the PINN loss share the equations of motion (docs/design.md).
 """
 
 from __future__ import annotations

@@ -145,8 +145,8 @@ def write(root: Path, rows: list[dict], revs: dict[str, str], reports: Path) -> 
 
     frame = pd.DataFrame(rows)
     io.write_text(reports / "tables" / "table1.csv", frame.to_csv(index=False))
-    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.reporting.table1 run`). ITL: "
-            "member-mean total loss before training; FTL: after the last epoch. The paper's "
+    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.reporting.table1 run`). "
+            "ITL: member-mean total loss before training; FTL: after the last epoch. The paper's "
             "values are not available to this project; the losses would differ anyway (data, "
             "normalisation, delta target, NLL).")
     io.write_text(reports / "tables" / "table1.md",
@@ -167,14 +167,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reports-dir", type=Path, default=Path("reports"))
     ap.add_argument("--scale", type=json.loads, default=None,
                     help='JSON overrides added to every configuration (e.g. tiny test sizes)')
+    ap.add_argument("--configs", default=",".join(CONFIGS),
+                    help=f"comma-separated subset of {', '.join(CONFIGS)} (default: all)")
     args = ap.parse_args(argv)
+    chosen = [c.strip() for c in args.configs.split(",") if c.strip()]
+    unknown = [c for c in chosen if c not in CONFIGS]
+    if unknown or not chosen:
+        print(f"error: --configs {args.configs!r}: unknown configuration(s) "
+              f"{', '.join(unknown) or '(none given)'}; allowed: {', '.join(CONFIGS)}",
+              file=sys.stderr)
+        return 2
+    configs = {c: CONFIGS[c] for c in CONFIGS if c in chosen}
     try:
         if args.command in ("run", "queue"):
-            queue(args.repo, CONFIGS, args.scale)
+            queue(args.repo, configs, args.scale)
         if args.command == "run":
             run_queue(args.repo, args.jobs)
         if args.command in ("run", "collect"):
-            rows, revs = collect_rows(args.repo, list(CONFIGS))
+            rows, revs = collect_rows(args.repo, list(configs))
             if not rows:
                 raise RuntimeError("no Table 1 experiments found (run `python -m "
                                    "uam_pinn.reporting.table1 run` first)")

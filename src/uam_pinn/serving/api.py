@@ -10,12 +10,13 @@ if TYPE_CHECKING:
 
 
 def load_ensemble(path_or_uri: str | Path) -> "Predictor":
-    """A trained model from a folder (``models/pinn``) or an MLflow URI
-    (``models:/uam-pinn-ensemble@champion``, ``runs:/<id>/model``).
+    """A trained model from a folder (``models/pinn``) or an MLflow model URI
+    (``models:/uam-pinn-ensemble@champion``, ``models:/uam-pinn-ensemble/3``).
 
     An MLflow URI resolves against ``$MLFLOW_TRACKING_URI``, else the repository's
-    ``mlflow.db``. Returns a ``Predictor``: ``.predict(states)`` on (N, 12) physical states gives the mean and
-    the epistemic / aleatoric / combined variances of the state one horizon later.
+    ``mlflow.db``. Returns a ``Predictor``: ``.predict(states)`` on (N, 12) physical states
+    gives the mean and the epistemic / aleatoric / combined variances of the state one horizon
+    later.
     """
     from uam_pinn.models.loading import load_predictor
 
@@ -23,7 +24,8 @@ def load_ensemble(path_or_uri: str | Path) -> "Predictor":
         return load_predictor(path_or_uri)
     uri = str(path_or_uri)
     if ":/" not in uri:
-        raise ValueError(f"{uri}: neither a model folder nor an MLflow URI (models:/..., runs:/...)")
+        raise ValueError(f"{uri}: neither a model folder nor an MLflow model URI "
+                         "(models:/NAME@ALIAS or models:/NAME/VERSION)")
     import tempfile
 
     import mlflow.artifacts

@@ -13,11 +13,28 @@ members, the rollout band's half-width / 1.96).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+
+#: Longest rollout accepted (s): far beyond the 20 s windows the models are scored on.
+MAX_ROLLOUT_S = 3600.0
+#: Most output rows a rollout may write (rows x steps); each holds 25 numbers.
+MAX_ROLLOUT_ROWS = 20_000_000
+#: Sample step bounds (s), as params ``base.dt_s`` allows.
+MAX_DT_S = 0.05
+
+
+def _positive(name: str, value: float | None, upper: float) -> None:
+    """A finite number in (0, upper], or a one-line ValueError naming the option."""
+    if value is None:
+        return
+    if not math.isfinite(value) or value <= 0 or value > upper:
+        raise ValueError(f"{name} {value!r}: must be a finite number of seconds in (0, {upper:g}]")
 
 
 def _read(path: Path) -> pd.DataFrame:
@@ -47,6 +64,8 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
     from uam_pinn.serving.api import load_ensemble
     from uam_pinn.serving.registry import check_states, prediction_frame
 
+    _positive("--rollout", rollout_s, MAX_ROLLOUT_S)  # before any file is read
+    _positive("--dt-s", dt_s, MAX_DT_S)
     try:
         states = check_states(_read(input_path))
     except ValueError as err:  # name the file the user gave, whatever the check found
@@ -58,8 +77,8 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
             raise
         first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
         raise ValueError(f"{model_ref}: cannot load the model from MLflow ({first}); give a "
-                         "model folder or an existing models:/NAME@ALIAS or runs:/ID/model URI"
-                         ) from None
+                         "model folder or an existing models:/NAME@ALIAS or models:/NAME/VERSION "
+                         "URI") from None
     if rollout_s is None:
         _write(prediction_frame(model.predict(states)), output_path)
         return len(states)
@@ -68,6 +87,10 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
     n_steps = int(round(rollout_s / step_s))
     if n_steps < 1:
         raise ValueError(f"--rollout {rollout_s}: must be at least one model step ({step_s:g} s)")
+    if len(states) * (n_steps + 1) > MAX_ROLLOUT_ROWS:
+        raise ValueError(f"--rollout {rollout_s}: {len(states)} input rows x {n_steps + 1} steps "
+                         f"exceed {MAX_ROLLOUT_ROWS:,} output rows; shorten the rollout or split "
+                         "the input")
     roll = rollout(model, states, n_steps, progress=True)
     n, k = roll.mean.shape[:2]
     out = {"row": np.repeat(np.arange(n), k), "t": np.tile(np.arange(k) * step_s, n)}

@@ -15,6 +15,7 @@ them when the model is called directly (``uam-pinn predict``, ``load_ensemble``)
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,9 @@ CHAMPION = "champion"
 DECIDING_METRIC = "test.models.pinn.uncertainty.combined.nll_n"
 #: The pyfunc model's code, logged "from code" so the artifact holds no pickle.
 MODEL_CODE = Path(__file__).with_name("pyfunc_model.py")
+#: Version tag holding ``model_digest`` of the registered folder: the same files are never
+#: registered twice.
+DIGEST_TAG = "model_sha256"
 OUTPUT_KINDS = ("mean", "sigma_epistemic", "sigma_aleatoric", "sigma_combined")
 OUTPUT_COLUMNS = tuple(f"{s}_{k}" for s in STATES for k in OUTPUT_KINDS)
 
@@ -70,6 +74,25 @@ def prediction_frame(pred) -> pd.DataFrame:
                          for k in OUTPUT_KINDS})
 
 
+def model_digest(model_dir: Path) -> str:
+    """sha256 over the relative names and bytes of every file in ``model_dir`` (sorted)."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in Path(model_dir).rglob("*") if p.is_file()):
+        h.update(f.relative_to(model_dir).as_posix().encode() + b"\0")
+        h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()
+
+
+def find_version(tracking_uri: str, digest: str) -> int | None:
+    """The registered version of ``REGISTERED_NAME`` whose files have ``digest``, if any."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri)
+    found = client.search_model_versions(f"name = '{REGISTERED_NAME}' and "
+                                         f"tags.{DIGEST_TAG} = '{digest}'")
+    return min((int(v.version) for v in found), default=None)
+
+
 def signature_and_example(example_states: np.ndarray):
     from mlflow.models import infer_signature
 
@@ -94,34 +117,50 @@ def log_ensemble(run_id: str, tracking_uri: str, model_dir: Path,
     return info.model_uri
 
 
-def register_and_promote(model_uri: str, tracking_uri: str, score: float,
-                         run_id: str) -> dict:
-    """Register a new version; move the champion alias to it only if ``score`` (lower is
-    better, ``DECIDING_METRIC``) beats the current champion's. Returns the decision."""
+def register_and_promote(model_uri: str | None, tracking_uri: str, score: float, run_id: str,
+                         digest: str | None = None) -> dict:
+    """Register ``model_uri`` as a new version, or reuse the version already registered with
+    the same files (``digest``; then ``model_uri`` may be None); move the champion alias to it
+    only if ``score`` (lower is better, ``DECIDING_METRIC``) beats the current champion's.
+    Returns the decision."""
     import mlflow
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     mlflow.set_tracking_uri(tracking_uri)
     client = MlflowClient(tracking_uri)
-    version = mlflow.register_model(model_uri, REGISTERED_NAME).version
-    client.set_model_version_tag(REGISTERED_NAME, version, DECIDING_METRIC, f"{score!r}")
+    existing = find_version(tracking_uri, digest) if digest is not None else None
+    if existing is not None:
+        version = str(existing)
+    else:
+        if model_uri is None:
+            raise ValueError("no model to register: nothing registered with these files yet")
+        version = mlflow.register_model(model_uri, REGISTERED_NAME).version
+        client.set_model_version_tag(REGISTERED_NAME, version, DECIDING_METRIC, f"{score!r}")
+        if digest is not None:
+            client.set_model_version_tag(REGISTERED_NAME, version, DIGEST_TAG, digest)
     try:
         champ = client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION)
         champ_score = float(champ.tags.get(DECIDING_METRIC, "inf"))
         champ_version = champ.version
     except MlflowException:
         champ_score, champ_version = float("inf"), None
-    promote = bool(np.isfinite(score) and score < champ_score)
+    if champ_version == version:
+        promote, reason = False, f"v{version} is the champion already"
+    else:
+        promote = bool(np.isfinite(score) and score < champ_score)
+        reason = ("no champion yet" if champ_version is None else
+                  f"{'beats' if promote else 'does not beat'} champion v{champ_version} "
+                  f"({score:.6g} vs {champ_score:.6g}, lower is better)")
     if promote:
         client.set_registered_model_alias(REGISTERED_NAME, CHAMPION, version)
+    if existing is not None:
+        reason = f"same model files as v{version}, not registered again; {reason}"
     decision = {"registered_version": int(version), "promoted": promote,
                 "previous_champion": None if champ_version is None else int(champ_version),
                 "score": score, "champion_score": None if champ_version is None else champ_score,
-                "metric": DECIDING_METRIC,
-                "reason": ("no champion yet" if champ_version is None else
-                           f"{'beats' if promote else 'does not beat'} champion v{champ_version} "
-                           f"({score:.6g} vs {champ_score:.6g}, lower is better)")}
-    client.set_model_version_tag(REGISTERED_NAME, version, "champion_decision", decision["reason"])
-    client.set_tag(run_id, "champion_decision", decision["reason"])
+                "metric": DECIDING_METRIC, "reason": reason}
+    if existing is None:
+        client.set_model_version_tag(REGISTERED_NAME, version, "champion_decision", reason)
+    client.set_tag(run_id, "champion_decision", reason)
     return decision

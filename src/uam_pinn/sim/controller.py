@@ -1,6 +1,6 @@
 """Cascade tracking controller with airspeed-scheduled effector blending (vectorised over runs).
 
-Loop structure (DESIGN.md "Simulator hints"):
+Loop structure (docs/design.md, "Frames and equations of motion"):
 
 1. Position/velocity PD (+ small integral) on the NED reference, plus the reference
    acceleration as feed-forward -> desired inertial acceleration -> desired specific force
@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from uam_pinn.physics.backend import rowwise_matmul
-from uam_pinn.physics.constants import KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
 from uam_pinn.physics.frames import (
     body_rates_from_euler_rates,
     dcm_body_to_ned,

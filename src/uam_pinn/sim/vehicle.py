@@ -1,6 +1,6 @@
 """GUAM-like Lift+Cruise vehicle: constants and the aero-propulsive force/moment model.
 
-Mass properties and geometry follow GUAM's ``LpC_model_parameters.m`` (DESIGN.md). The aero
+Mass properties and geometry follow GUAM's ``LpC_model_parameters.m`` (docs/design.md). The aero
 and propulsion model is a lumped component model, not GUAM's polynomial tables: eight vertical
 lift rotors (thrust k_T Omega^2, reaction torque k_Q Omega^2, in-plane H-force from edgewise
 flow), a pusher propeller whose thrust falls with advance ratio, and a wing-body with

@@ -69,7 +69,7 @@ def normalisation_from(scaler_json: dict, pairs: PairData,
     """Input scaler from ``scaler.json``, increment std from the training pairs.
 
     ``residual_scale`` picks what the physics residual is divided by (``Normalisation.deriv_std``):
-    'derivative' = the training std of each state derivative (DESIGN.md), 'increment' = the
+    'derivative' = the training std of each state derivative (docs/design.md), 'increment' = the
     training std of the derivative's change over the horizon, s_dot(t+h) - s_dot(t). The
     residual of a good predictor is of the size of that change, small against the derivative's
     spread at h = 5 ms, so with 'derivative' the physics term is a small part of the loss

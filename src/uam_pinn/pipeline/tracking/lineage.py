@@ -79,7 +79,7 @@ def flatten_metrics(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, f
 
 def _safe_key(key: str) -> str:
     """Turns a key into one MLflow accepts: only ``[/\\w.\\- ]`` chars, and no segment that
-    normalizes away (``..``, ``.``, ``//``). Dep paths like ``../data`` need this."""
+    normalizes away (``..``, ``.``, ``//``). Dep paths that climb up with ``..`` segments need this."""
     key = _INVALID_KEY_CHARS.sub("_", key)
     if posixpath.normpath(key) != key:
         key = "/".join(s if s not in ("", ".", "..") else s.replace(".", "_") or "_"

@@ -27,7 +27,7 @@ import pandas as pd
 import psutil
 import pytest
 import yaml
-from pipeline import _entries, _ok, _run, md5_file, output_md5s, take_snapshot
+from pipeline import _entries, _ok, _run, dvc_status, md5_file, output_md5s, take_snapshot
 
 #: Metrics keys that measure the machine, not the result: wall times of stages and fits, predict
 #: times and per-second rates. They are the only metrics keys that differ between two clean runs
@@ -351,10 +351,10 @@ def test_changing_one_param_reruns_exactly_the_stages_that_depend_on_it(
     old = _set_key(params, key, None)
     _set_key(params, key, change(old))
     assert change(old) != old
-    assert json.loads(_ok(_run(["dvc", "status", "--json"], root, env))) == {}, "not clean before"
+    assert dvc_status(root, env) == {}, "not clean before"
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     try:
-        status = json.loads(_ok(_run(["dvc", "status", "--json"], root, env)))
+        status = dvc_status(root, env)
         assert set(status) == declaring, f"{key}: dvc status {status}, expected {declaring}"
         for stage, changes in status.items():
             assert any("params.yaml" in c.get("changed deps", {}) for c in changes), (
@@ -368,14 +368,15 @@ def test_changing_one_param_reruns_exactly_the_stages_that_depend_on_it(
             assert skipped == set(dvc_yaml["stages"]) - expected, out
         else:
             out = _ok(_run(["dvc", "repro", "--dry"], root, env))
-            ran = set(re.findall(r"Running stage '([^']+)'", out))
+            always = {n for n, st in dvc_yaml["stages"].items() if st.get("always_changed")}
+            ran = set(re.findall(r"Running stage '([^']+)'", out)) - always
             assert ran == declaring, (
                 f"{key}: dry run plans {sorted(ran)}, expected {sorted(declaring)}")
     finally:
         if key != "evaluate.stride":
             (root / "params.yaml").write_text(text)
     # dry run: restoring the value restores a clean status; real repro: clean at the new value
-    assert json.loads(_ok(_run(["dvc", "status", "--json"], root, env))) == {}
+    assert dvc_status(root, env) == {}
 
 
 # --- (b) SIGKILL at random moments -----------------------------------------------------------
@@ -609,7 +610,7 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
         lock_after = _lock_stages(root)
         if at is not None and lock_after.get(at) != lock_before.get(at):
             at = None  # it ended and DVC recorded it in the last milliseconds: not killed
-        status = json.loads(_ok(_run(["dvc", "status", "--json"], root, env)))
+        status = dvc_status(root, env)
         for s, entry in lock_after.items():
             if s == at:  # dvc.lock keeps its last complete run (if any): DVC must see it stale
                 assert s in status, f"{where}: dvc status does not flag the killed stage {s}"
@@ -672,7 +673,7 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
             problems.remove(f"{reg}: differs and holds no timing value")
     assert not problems, (f"seed {seed}: after the kills, outputs differ from the clean run:\n"
                           + "\n".join(problems))
-    assert json.loads(_ok(_run(["dvc", "status", "--json"], root, env))) == {}
+    assert dvc_status(root, env) == {}
     leftovers = sorted(p.relative_to(root).as_posix() for d in ("data", "models", "reports")
                        for p in (root / d).rglob("*") if ".tmp" in p.name or ".parts." in p.name)
     print(f"kills took {kill_s:.0f} s, final repro {time.monotonic() - t0 - kill_s:.0f} s; "

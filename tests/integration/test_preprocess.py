@@ -47,10 +47,10 @@ from uam_pinn.data.filtering import (
 from uam_pinn.data.scaler import MinMaxScaler
 from uam_pinn.data.split import stratified_split
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 STAGES = REPO / "stages"
-STATES = ("x", "y", "z", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi")  # DESIGN.md order
-# Units per DESIGN.md ("State, units, frames").
+STATES = ("x", "y", "z", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi")  # docs/design.md order
+# Units per docs/design.md ("Data schema and units").
 STATE_UNITS = dict(zip(STATES, ["ft"] * 3 + ["ft/s"] * 3 + ["rad/s"] * 3 + ["rad"] * 3))
 
 DT = 0.005

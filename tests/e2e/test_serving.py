@@ -35,11 +35,12 @@ from test_pinn import (  # tests/ is on sys.path (pytest rootdir)
 from uam_pinn import load_ensemble
 from uam_pinn.data.schema import STATES
 from uam_pinn.models.loading import load_predictor
+from uam_pinn.pipeline import train_config
 from uam_pinn.pipeline.params import parse_params
 from uam_pinn.serving import registry as serving
 from uam_pinn.training import ensemble as fit
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 OUT = list(serving.OUTPUT_COLUMNS)
 
@@ -66,7 +67,7 @@ def served(tmp_path_factory, subprocess_env):
                                      "n_segments": 6, "device": "cpu", "threads": 1}})
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    fit.train_ensemble(fit.pinn_spec(params), data, model_dir, tmp / "ckpt")
+    fit.train_ensemble(train_config.pinn_spec(params), data, model_dir, tmp / "ckpt")
     evaluation = tmp / "evaluate.json"
     evaluation.write_text(json.dumps(
         {"test": {"models": {"pinn": {"uncertainty": {"combined": {"nll_n": -1.0}}}}}}))

@@ -33,10 +33,11 @@ from uam_pinn.data.schema import STATES
 from uam_pinn.models import gmr, naive
 from uam_pinn.models.loading import load_predictor
 from uam_pinn.models.predictor import EnsemblePredictor, ensemble_moments
+from uam_pinn.pipeline import train_config
 from uam_pinn.pipeline.params import parse_params
 from uam_pinn.training import ensemble as fit
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 TRACKING_ENV = ("MLFLOW_TRACKING_URI", "DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME",
                 "DVC_EXP_BASELINE_REV")
 
@@ -248,8 +249,8 @@ SPEC_PARAMS = {"base": {"seed": 11}, "physics": {"lam": 2.5},
 
 def test_physics_free_spec_differs_from_pinn_only_by_lambda() -> None:
     p = parse_params(SPEC_PARAMS)
-    pinn = leaves(dataclasses.asdict(fit.pinn_spec(p)))
-    free = leaves(dataclasses.asdict(fit.physics_free_spec(p)))
+    pinn = leaves(dataclasses.asdict(train_config.pinn_spec(p)))
+    free = leaves(dataclasses.asdict(train_config.physics_free_spec(p)))
     assert pinn.keys() == free.keys()
     assert {k for k in pinn if pinn[k] != free[k]} == {"name", "train.lam"}
     assert pinn["train.lam"] == 2.5 and free["train.lam"] == 0.0
@@ -258,8 +259,8 @@ def test_physics_free_spec_differs_from_pinn_only_by_lambda() -> None:
 
 def test_standard_nn_spec_one_mean_only_mse_member_same_settings() -> None:
     p = parse_params(SPEC_PARAMS)
-    pinn = leaves(dataclasses.asdict(fit.pinn_spec(p)))
-    nn = leaves(dataclasses.asdict(fit.standard_nn_spec(p)))
+    pinn = leaves(dataclasses.asdict(train_config.pinn_spec(p)))
+    nn = leaves(dataclasses.asdict(train_config.standard_nn_spec(p)))
     assert nn["members"] == 1 and nn["shards"] == 1
     assert nn["model.variance_head"] is False and pinn["model.variance_head"] is True
     assert nn["train.data_loss"] == "mse" and nn["train.lam"] == 0.0
@@ -318,7 +319,7 @@ def test_trained_ensemble_reload_bit_for_bit(processed: Path, tmp_path: Path) ->
                            "train": {"epochs": 2, "batch_size": 32, "stride": 4,
                                      "n_segments": 6, "device": "cpu", "threads": 1}})
     out = tmp_path / "pf"
-    fit.train_ensemble(fit.physics_free_spec(params), processed, out, tmp_path / "ckpt")
+    fit.train_ensemble(train_config.physics_free_spec(params), processed, out, tmp_path / "ckpt")
     states = segments_frame(2, 5, seed=32)[list(STATES)].to_numpy()
     first, second = load_predictor(out), load_predictor(out)
     assert isinstance(first, EnsemblePredictor) and first.n_members == 2

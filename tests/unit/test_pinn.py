@@ -31,12 +31,13 @@ from uam_pinn.models.ensemble import BatchedMLP, GaussianHead
 from uam_pinn.models.options import Activation, DataLoss, PhysicsDerivative, Target
 from uam_pinn.models.pinn import Normalisation, PairBatch, StatePredictor, loss_terms
 from uam_pinn.physics.eom import RigidBody, state_derivative
+from uam_pinn.pipeline import train_config
 from uam_pinn.pipeline.params import ParamsError, parse_params
 from uam_pinn.training import ensemble as fit
 from uam_pinn.training.loop import LOSS_NAMES, TrainConfig, member_indices, train_shard
 from uam_pinn.training.pairs import PairData, make_pairs, normalisation_from
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # Mass properties written out here (not the vehicle's): a Lift+Cruise-sized rigid body.
 MASS, IXX, IYY, IZZ, IXZ = 181.789, 13051.7, 16660.8, 24735.1, 1500.0
@@ -165,7 +166,7 @@ def tiny_model(**kw) -> ModelConfig:
 
 def reference_terms(predictor: StatePredictor, batch: PairBatch, body: RigidBody
                     ) -> tuple[torch.Tensor, torch.Tensor]:
-    """trans/rot from DESIGN.md's formula with ``torch.func.jvp`` on the predictor's forward."""
+    """trans/rot from docs/design.md's formula with ``torch.func.jvp`` on the predictor's forward."""
     s_hat, ds_hat = torch.func.jvp(lambda s: predictor(s)[0], (batch.s_t,), (batch.sdot_t,))
     res = (ds_hat - state_derivative(s_hat, batch.fm_next, body)) / predictor.norm.deriv_std
     return (res[..., 3:6] ** 2).mean(dim=(-2, -1)), (res[..., 6:9] ** 2).mean(dim=(-2, -1))
@@ -896,7 +897,7 @@ def test_train_ensemble_sharding_does_not_change_the_ensemble(tmp_path: Path) ->
             "train": {"epochs": 2, "batch_size": 32, "stride": 2, "n_segments": 4,
                       "device": "cpu", "threads": 1}})
         out = tmp_path / f"out{shards}"
-        info = fit.train_ensemble(fit.pinn_spec(params), data, out, tmp_path / "ckpt")
+        info = fit.train_ensemble(train_config.pinn_spec(params), data, out, tmp_path / "ckpt")
         assert info["history"].shape == (3, 4, 4) and info["n_pairs"] == 4 * 10
         assert sorted(p.name for p in out.glob("shard_*")) == [
             f"shard_{k:03d}.safetensors" for k in range(shards)]
@@ -905,5 +906,5 @@ def test_train_ensemble_sharding_does_not_change_the_ensemble(tmp_path: Path) ->
         with torch.no_grad():
             preds.append(predictor(torch.tensor(df[list(STATES)].to_numpy()[:20], dtype=torch.float32)))
         with pytest.raises(ValueError, match="--shard"):
-            fit.train_ensemble(fit.pinn_spec(params), data, out, tmp_path / "ckpt", shards)
+            fit.train_ensemble(train_config.pinn_spec(params), data, out, tmp_path / "ckpt", shards)
     torch.testing.assert_close(preds[0], preds[1], rtol=1e-6, atol=1e-5)

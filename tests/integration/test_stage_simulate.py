@@ -430,6 +430,7 @@ def test_data_independent_of_chunking_and_workers(base: StageResult, tmp_path: P
     bits with the number of runs in a chunk (seen: seed 3, OOD run 2 alone in a chunk vs. with
     two others, |diff| <= 2e-11 ft*lbf on L), so the literal claim does not hold."""
     from uam_pinn.pipeline.params import parse_params
+    from uam_pinn.pipeline.sim_config import dataset_config
     from uam_pinn.sim.dataset import TRAIN_STREAM, run_specs, write_dataset
 
     raw = copy.deepcopy(base.params)
@@ -438,8 +439,9 @@ def test_data_independent_of_chunking_and_workers(base: StageResult, tmp_path: P
     raw["simulate"].update(chunk_size=raw["simulate"]["n_segments"], workers=1)
     p = parse_params(raw)
     dest = tmp_path / "segments.parquet"
-    diverged, _ = write_dataset(run_specs(p.simulate, p.base.seed, TRAIN_STREAM), p.simulate,
-                                p.base.seed, p.base.dt_s, dest, 1)
+    cfg = dataset_config(p.simulate)
+    diverged, _ = write_dataset(run_specs(cfg, p.base.seed, TRAIN_STREAM), cfg, p.base.seed,
+                                p.base.dt_s, dest, 1)
     assert diverged == []
     a, b = base.segments(), pd.read_parquet(dest)
     assert a.shape == b.shape
@@ -456,6 +458,7 @@ def test_chunk_whose_runs_all_diverge(tmp_path: Path, tiny_params, monkeypatch) 
     flags are forced, since no parameter set reliably makes every run of a chunk diverge."""
     import uam_pinn.sim.dataset as dataset
     from uam_pinn.pipeline.params import parse_params
+    from uam_pinn.pipeline.sim_config import dataset_config
     from uam_pinn.sim.dataset import TRAIN_STREAM, run_specs, write_dataset
     from uam_pinn.sim.simulate import ChunkResult
 
@@ -467,9 +470,10 @@ def test_chunk_whose_runs_all_diverge(tmp_path: Path, tiny_params, monkeypatch) 
 
     monkeypatch.setattr(dataset, "integrate_chunk", all_diverge)
     p = parse_params(tiny_params(simulate={"chunk_size": 3}))
-    specs = run_specs(p.simulate, p.base.seed, TRAIN_STREAM)[:3]
+    cfg = dataset_config(p.simulate)
+    specs = run_specs(cfg, p.base.seed, TRAIN_STREAM)[:3]
     dest = tmp_path / "segments.parquet"
-    diverged, _ = write_dataset(specs, p.simulate, p.base.seed, p.base.dt_s, dest, 1)
+    diverged, _ = write_dataset(specs, cfg, p.base.seed, p.base.dt_s, dest, 1)
     assert diverged == [0, 1, 2]
     df = pd.read_parquet(dest)
     assert tuple(df.columns) == SEGMENT_COLUMNS and len(df) == 0

@@ -324,7 +324,7 @@ def test_dep_md5_tags_match_dvc_lock(monkeypatch: pytest.MonkeyPatch, tmp_path: 
     # alone must not count as dirty.
     assert _git(repo, "status", "--porcelain", "--untracked-files=no") == "M dvc.lock"
     monkeypatch.chdir(repo / "data")
-    assert tracking._git_tags()["git_dirty"] == "false"
+    assert tracking.lineage._git_tags()["git_dirty"] == "false"
 
 
 def test_compute_dep_md5s_unknown_stage(tmp_path: Path) -> None:

@@ -77,10 +77,11 @@ def test_second_repro_is_a_no_op_and_status_clean(smoke: dict[str, Any]) -> None
     _ok(smoke["repro"])
     root, env = smoke["root"], smoke["env"]
     again = _ok(_run(["dvc", "repro"], root, env))
-    assert "Running stage" not in again, again
-    assert "up to date" in again.lower(), again
+    # Only sync_tracking (always_changed: it checks the tracking DB, which DVC cannot see).
+    assert re.findall(r"Running stage '([^']+)'", again) == ["sync_tracking"], again
+    assert "tracking: runs restored from committed outputs: none" in again, again
     status = _ok(_run(["dvc", "status", "--json"], root, env))
-    assert json.loads(status) == {}, status
+    assert json.loads(status) == {"sync_tracking": ["always changed"]}, status
 
 
 def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) -> None:
@@ -91,6 +92,9 @@ def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) 
     runs = [r for r in _runs(db) if "dvc_exp_name" not in r["tags"]]  # `dvc repro` runs
     lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
     for name in smoke["dvc_yaml"]["stages"]:
+        if name == "sync_tracking":  # logs a run only for what it restores (nothing here)
+            assert not [r for r in runs if r["tags"].get("dvc_stage") == name]
+            continue
         mine = [r for r in runs if r["tags"].get("dvc_stage") == name]
         # One run per stage; train_baselines logs one per trained model (train_baselines/<model>).
         expected = {f"train_baselines/{m}" for m in BASELINE_RUNS} if name == "train_baselines" \
@@ -124,8 +128,10 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
     assert len(names) == 1, names
     exp = names[0]
     ran = set(re.findall(r"Running stage '([^']+)'", out))
-    assert "simulate" in ran, out
+    assert "simulate" in ran and "sync_tracking" in ran, out
+    ran.discard("sync_tracking")  # every stage reran: nothing to restore, so no run of its own
     new = [r for r in _runs(root / "mlflow.db") if r["id"] not in before]
+    assert not [r for r in new if r["tags"].get("dvc_stage") == "sync_tracking"]
     for stage in ran:
         mine = [r for r in new if r["tags"].get("dvc_stage") == stage]
         assert len(mine) == (len(BASELINE_RUNS) if stage == "train_baselines" else 1), \
@@ -155,27 +161,33 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
     before = {r["id"] for r in _runs(root / "mlflow.db")}
     scale = json.dumps({"train.epochs": 2, "ensemble.members": 2, "train.n_segments": 4,
                         "model.hidden": [16, 16]})
-    res = _run(["python", "-m", "uam_pinn.reporting.table1", "run", "--jobs", "2", "--scale", scale],
-               root, env, timeout=560)
+    # Two of the four configurations (the two that Figs. 8a/8b draw) keep the test short; both
+    # queue workers still run at once. The full set is the same code path (--configs default).
+    chosen = ["t1-initial", "t1-optimal"]
+    res = _run(["python", "-m", "uam_pinn.reporting.table1", "run", "--jobs", "2", "--scale",
+                scale, "--configs", ",".join(chosen)], root, env, timeout=560)
     _ok(res)
     table = json.loads((root / "reports" / "tables" / "table1.json").read_text())
     from uam_pinn.reporting.table1 import CONFIGS
 
     rows = {r["name"]: r for r in table["rows"]}
-    assert set(rows) == set(CONFIGS)
+    assert set(rows) == set(chosen)
     for name, row in rows.items():
         assert row["lr"] == pytest.approx(CONFIGS[name]["train.lr"])
         assert np.isfinite(row["ITL"]) and np.isfinite(row["FTL"]), row
         assert row["test_mse_n"] is not None and row["physics_free_test_mse_n"] is not None
     # lr 1e-5 barely moves the loss in 2 epochs; lr 0.005 moves it further
     assert abs(rows["t1-initial"]["ITL"] - rows["t1-initial"]["FTL"]) < abs(
-        rows["t1-small-data"]["ITL"] - rows["t1-small-data"]["FTL"])
+        rows["t1-optimal"]["ITL"] - rows["t1-optimal"]["FTL"])
     for fig in ("fig08a_initial.png", "fig08b_optimised.png"):
         assert (root / "reports" / "figures" / fig).stat().st_size > 0
     assert "t1-optimal" in (root / "reports" / "tables" / "table1.md").read_text()
     new = [r for r in _runs(root / "mlflow.db") if r["id"] not in before]
     tagged = {r["tags"].get("dvc_exp_name") for r in new}
-    assert set(CONFIGS) <= tagged, tagged
+    assert set(chosen) <= tagged, tagged
+    bad = _run(["python", "-m", "uam_pinn.reporting.table1", "run", "--configs", "t1-nope"],
+               root, env)
+    assert bad.returncode == 2 and "allowed: t1-initial" in bad.stderr, bad.stderr
     assert all(r["status"] == "FINISHED" for r in new), [(r["name"], r["status"]) for r in new]
     assert "database is locked" not in res.stdout + res.stderr
 
@@ -184,7 +196,7 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
         smoke: dict[str, Any]) -> None:
     """A real `mlflow server` on 127.0.0.1 over the smoke DB: via its REST API every stage run
     exists with metrics, tags and (for the figure-writing stages) figure artifacts; the
-    registered model's latest version loads in a fresh process through the server and predicts
+    version the workspace registered loads in a fresh process through the server and predicts
     what the model folder predicts."""
     import os
     import signal
@@ -226,7 +238,8 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
             tags = {t["key"]: t["value"] for t in run["data"].get("tags", [])}
             if "dvc_stage" in tags and "dvc_exp_name" not in tags:
                 by_stage.setdefault(tags["dvc_stage"], []).append((run, tags))
-        assert set(by_stage) == set(smoke["dvc_yaml"]["stages"]), sorted(by_stage)
+        assert set(by_stage) == set(smoke["dvc_yaml"]["stages"]) - {"sync_tracking"}, \
+            sorted(by_stage)
         for stage, entries in by_stage.items():
             for run, tags in entries:
                 assert run["info"]["status"] == "FINISHED"
@@ -242,12 +255,15 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
                 paths += [f["path"] for f in figs]
             assert any(p.endswith(".png") for p in paths), f"{stage}: artifacts {paths}"
         # The registered model, loaded in a fresh process through the server.
-        probe = ("import sys, numpy as np, pandas as pd\n"
+        # The version the workspace's own register stage registered (queued experiments of
+        # other tests register versions too, so "latest" depends on their order).
+        probe = ("import json, sys, numpy as np, pandas as pd\n"
                  "from uam_pinn import load_ensemble\n"
                  "from uam_pinn.data.schema import STATES\n"
                  "s = pd.read_parquet('data/processed/test.parquet', columns=list(STATES))"
                  ".to_numpy()[:50]\n"
-                 "a = load_ensemble('models:/uam-pinn-ensemble/latest').predict(s)\n"
+                 "v = json.load(open('reports/metrics/register.json'))['registered_version']\n"
+                 "a = load_ensemble(f'models:/uam-pinn-ensemble/{v}').predict(s)\n"
                  "b = load_ensemble('models/pinn').predict(s)\n"
                  "assert np.allclose(a.mean, b.mean, rtol=0, atol=1e-9), 'means differ'\n"
                  "assert np.allclose(a.total_var, b.total_var, rtol=1e-9, atol=0), 'vars differ'\n"

@@ -41,10 +41,11 @@ from test_pinn import (  # tests/ is on sys.path (pytest rootdir)
 
 from uam_pinn.data.schema import STATES
 from uam_pinn.models import naive, store
+from uam_pinn.pipeline import train_config
 from uam_pinn.pipeline.params import parse_params
 from uam_pinn.training import ensemble as fit
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 STAGES = REPO_ROOT / "stages"
 UAM_PINN = Path(sys.executable).parent / "uam-pinn"
 DT = 0.005
@@ -108,8 +109,8 @@ def build_world(root: Path) -> Path:
     (data / "scaler.json").write_text(json.dumps(scaler_of(train)))
     params = parse_params(GOOD)
     models, other = root / "models", root / "other"
-    _train(fit.pinn_spec(params), data, models / "pinn", root / "ckpt")
-    for spec in (fit.physics_free_spec(params), fit.standard_nn_spec(params)):
+    _train(train_config.pinn_spec(params), data, models / "pinn", root / "ckpt")
+    for spec in (train_config.physics_free_spec(params), train_config.standard_nn_spec(params)):
         _train(spec, data, models / "baselines" / spec.name, root / "ckpt")
     train_gmr = _load_stage("train_baselines").train_gmr
     train_gmr(params, data, models / "baselines" / "gmr")
@@ -118,9 +119,9 @@ def build_world(root: Path) -> Path:
     # Other configurations: wider PINN, PINN of horizon 2, GMR fitted with another scaler,
     # GMR of 2 components.
     wide = parse_params(_deep(GOOD, {"model": {"hidden": [16, 16]}}))
-    _train(fit.pinn_spec(wide), data, other / "pinn_h16", root / "ckpt")
+    _train(train_config.pinn_spec(wide), data, other / "pinn_h16", root / "ckpt")
     two_steps = parse_params(_deep(GOOD, {"model": {"horizon_steps": 2}}))
-    _train(fit.pinn_spec(two_steps), data, other / "pinn_horizon_2", root / "ckpt")
+    _train(train_config.pinn_spec(two_steps), data, other / "pinn_horizon_2", root / "ckpt")
     shutil.copytree(data, other / "data")  # another training split with its own scaler
     other_train = _split(6, seed=99)
     other_train.to_parquet(other / "data" / "train.parquet")

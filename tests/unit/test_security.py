@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 # =========================================================================== 1. loaders
@@ -143,7 +143,7 @@ def test_package_and_stages_never_unpickle() -> None:
 
 
 def test_pyfunc_model_is_logged_from_code_not_pickled() -> None:
-    tree = ast.parse((REPO / "src/uam_pinn/serving.py").read_text())
+    tree = ast.parse((REPO / "src/uam_pinn/serving/registry.py").read_text())
     calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
              and _dotted(n.func) == "mlflow.pyfunc.log_model"]
     assert calls, "log_model call not found"
@@ -397,8 +397,8 @@ def test_started_servers_bind_loopback() -> None:
         assert "0.0.0.0" not in text or path.name == "test_security.py", f"{path}: 0.0.0.0"
         found += [(str(path.relative_to(REPO)), argv) for argv in started_servers(text)]
     # the serving benchmark, the serving test and the smoke test's tracking server
-    assert {"benchmarks/bench_serving.py", "tests/test_serving.py",
-            "tests/test_smoke.py"} <= {f for f, _ in found}, found
+    assert {"benchmarks/bench_serving.py", "tests/e2e/test_serving.py",
+            "tests/e2e/test_smoke.py"} <= {f for f, _ in found}, found
     bad = []
     for name, argv in found:
         hosts = [argv[i + 1] for i, w in enumerate(argv[:-1]) if w in ("-h", "--host")]
@@ -415,7 +415,7 @@ def test_started_servers_bind_loopback() -> None:
 def test_ui_links_the_stages_print_are_loopback() -> None:
     from uam_pinn.pipeline import tracking
 
-    assert tracking.UI_BASE_URL.startswith("http://127.0.0.1:")
+    assert tracking.run.UI_BASE_URL.startswith("http://127.0.0.1:")
 
 
 # =========================================================================== 3. reports

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 STAGES_DIR = REPO / "stages"
 SRC = REPO / "src"
 PKG = "uam_pinn"

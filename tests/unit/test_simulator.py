@@ -38,8 +38,10 @@ from uam_pinn.data.schema import (
     TURBULENCE_LEVELS,
 )
 from uam_pinn.physics.eom import state_derivative
-from uam_pinn.pipeline.params import SimulateParams, parse_params
+from uam_pinn.pipeline.params import parse_params
+from uam_pinn.pipeline.sim_config import dataset_config
 from uam_pinn.sim import dataset, simulate
+from uam_pinn.sim.config import DatasetConfig
 from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, RunSpec, run_specs
 from uam_pinn.sim.reference import RunPlan, plan_run
 from uam_pinn.sim.simulate import LOGGED, RunEnvironment, simulate_chunk
@@ -213,14 +215,14 @@ SPECS = [RunSpec(0, "hover", "ramp", "severe", TRAIN_STREAM),
          RunSpec(3, "cruise", "ramp", "none", TRAIN_STREAM)]
 
 
-def sim_params(**overrides) -> SimulateParams:
+def sim_params(**overrides) -> DatasetConfig:
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in SIM_BASE.items()}
     for key, value in overrides.items():
         if isinstance(value, dict):
             raw[key] = {**raw.get(key, {}), **value}
         else:
             raw[key] = value
-    return parse_params({"simulate": raw}).simulate
+    return dataset_config(parse_params({"simulate": raw}).simulate)
 
 
 def run_dataset(specs: list[RunSpec], params, seed: int) -> dict:

@@ -1,6 +1,6 @@
 """Property-based tests (hypothesis) of params validation and of the equations of motion.
 
-Extends tests/test_params.py and tests/test_physics.py without repeating them:
+Extends tests/unit/test_params.py and tests/unit/test_physics.py without repeating them:
 
 Params (``uam_pinn.pipeline.params``): any value at any key, any extra key at any level, any whole
 section, any file content -> a valid ``Params`` or a ``ParamsError`` whose message is one line

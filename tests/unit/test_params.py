@@ -1,6 +1,6 @@
 """Validation of ``params.yaml`` (src/uam_pinn/params.py).
 
-The contract (DESIGN.md, params.py docstring): an unknown key, a wrong type or an
+The contract (docs/design.md, params.py docstring): an unknown key, a wrong type or an
 out-of-range value stops a stage with a ``ParamsError`` whose message is ONE line naming
 the key (its dotted path) and the value.
 """
@@ -118,7 +118,7 @@ def test_leaf_discovery_sees_the_simulate_fields() -> None:
 def test_defaults_parse_and_are_sane() -> None:
     p = parse_params({})
     assert p == parse_params(None) == Params()
-    assert p.base.dt_s == pytest.approx(0.005)  # 200 Hz as GUAM (DESIGN.md)
+    assert p.base.dt_s == pytest.approx(0.005)  # 200 Hz as GUAM (docs/design.md)
     sim = p.simulate
     assert sim.n_segments >= 1 and sim.n_ood_segments >= 0
     assert 0 < sim.segment_duration_s <= sim.run_duration_s - 1.0
