@@ -123,12 +123,13 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
     _ok(smoke["repro"])
     root, env = smoke["root"], smoke["env"]
     before = {r["id"] for r in _runs(root / "mlflow.db")}
-    out = _ok(_run(["dvc", "exp", "run", "-S", "simulate.n_segments=4"], root, env))
+    # A key near the end of the pipeline: the experiment reruns evaluate and what follows it.
+    out = _ok(_run(["dvc", "exp", "run", "-S", "evaluate.stride=10"], root, env))
     names = _ok(_run(["dvc", "exp", "list", "--name-only"], root, env)).split()
     assert len(names) == 1, names
     exp = names[0]
     ran = set(re.findall(r"Running stage '([^']+)'", out))
-    assert "simulate" in ran and "sync_tracking" in ran, out
+    assert {"evaluate", "register", "sync_tracking"} <= ran and "simulate" not in ran, out
     ran.discard("sync_tracking")  # every stage reran: nothing to restore, so no run of its own
     new = [r for r in _runs(root / "mlflow.db") if r["id"] not in before]
     assert not [r for r in new if r["tags"].get("dvc_stage") == "sync_tracking"]
@@ -146,10 +147,11 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
     assert exp_runs[0]["tags"]["pipeline_id"] not in old_ids
     parent = next(r for r in new if r["id"] == exp_runs[0]["tags"]["mlflow.parentRunId"])
     assert exp in parent["name"]
-    sim = next(r for r in new if r["tags"].get("dvc_stage") == "simulate")
-    assert sim["params"]["simulate.n_segments"] == "4"
-    metrics = json.loads((root / "reports" / "metrics" / "simulate.json").read_text())
-    assert metrics["n_segments"] == 4
+    ev = next(r for r in new if r["tags"].get("dvc_stage") == "evaluate")
+    assert ev["params"]["evaluate.stride"] == "10"
+    before_pairs = smoke["snapshot"]["metrics"]["reports/metrics/evaluate.json"]["test"]["n_pairs"]
+    metrics = json.loads((root / "reports" / "metrics" / "evaluate.json").read_text())
+    assert metrics["test"]["n_pairs"] > before_pairs  # stride 10 < 20: more pairs scored
 
 
 def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> None:

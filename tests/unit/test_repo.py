@@ -344,7 +344,7 @@ def test_closure_follows_imports() -> None:
 
 
 TRACKING = {f"src/{PKG}/pipeline/tracking/{m}.py" for m in ("__init__", "db", "lineage", "run")} | {
-    f"src/{PKG}/serving/tracking_uri.py"}  
+    f"src/{PKG}/serving/tracking_uri.py"}  # where runs go, not what a stage writes
 PKG_INIT = f"src/{PKG}/__init__.py"
 
 
