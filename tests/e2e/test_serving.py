@@ -360,3 +360,35 @@ def test_cli_bad_input_exits_2_with_one_error_line(served, subprocess_env, tmp_p
         assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
         assert needle in lines[0]
         assert not out.exists()
+
+
+def test_register_stage_rerun_on_the_same_files_reuses_their_version(served) -> None:
+    """A rerun of the register stage for the same model files (a `dvc repro` after a kill,
+    or sync_tracking) adds no registry version: it reuses the one those files have."""
+    from mlflow.tracking import MlflowClient
+
+    tmp, uri = served["tmp"], served["uri"]
+    client = MlflowClient(uri)
+    before = sorted(int(v.version) for v in client.search_model_versions(
+        f"name = '{serving.REGISTERED_NAME}'"))
+    spec = importlib.util.spec_from_file_location("stage_register_rerun",
+                                                  REPO_ROOT / "stages" / "register.py")
+    stage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stage)
+    with pytest.MonkeyPatch.context() as mp:
+        for name in ("DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
+            mp.delenv(name, raising=False)
+        mp.setenv("MLFLOW_TRACKING_URI", uri)
+        mp.chdir(tmp)
+        assert stage.main(["--params", str(tmp / "params.yaml"), "--data-dir",
+                           str(tmp / "processed"), "--model-dir", str(served["model_dir"]),
+                           "--evaluation", str(tmp / "evaluate.json"),
+                           "--out", str(tmp / "register_again.json")]) == 0
+    again = json.loads((tmp / "register_again.json").read_text())
+    assert again["registered_version"] == served["register"]["registered_version"] == 1
+    assert "same model files as v1" in again["reason"]
+    after = sorted(int(v.version) for v in client.search_model_versions(
+        f"name = '{serving.REGISTERED_NAME}'"))
+    assert after == before
+    v1 = client.get_model_version(serving.REGISTERED_NAME, "1")
+    assert v1.tags[serving.DIGEST_TAG] == serving.model_digest(served["model_dir"])
