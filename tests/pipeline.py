@@ -60,6 +60,25 @@ def _ok(res: subprocess.CompletedProcess[str]) -> str:
     return res.stdout
 
 
+def wait_until_up(url: str, proc: subprocess.Popen, seconds: float = 120.0) -> None:
+    """Poll ``url`` until it answers 200; fail the test if ``proc`` exits or time runs out."""
+    import time
+
+    import requests
+
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            if requests.get(url, timeout=2).status_code == 200:
+                return
+        except (requests.ConnectionError, requests.Timeout):  # up, not answering yet
+            pass
+        if proc.poll() is not None:
+            pytest.fail(f"server for {url} exited with {proc.returncode}")
+        time.sleep(0.5)
+    pytest.fail(f"server for {url} did not start in {seconds:g} s")
+
+
 def dvc_status(root: Path, env: dict[str, str]) -> dict[str, Any]:
     """``dvc status --json`` without the stages that are always changed by design
     (``sync_tracking`` checks the MLflow DB, which DVC cannot see)."""

@@ -17,7 +17,6 @@ import socket
 import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +25,7 @@ import pandas as pd
 import pytest
 import requests
 import yaml
-from pipeline import _ok, _run, _runs
+from pipeline import _ok, _run, _runs, wait_until_up
 
 from uam_pinn.data.schema import STATES
 from uam_pinn.serving import registry
@@ -127,17 +126,7 @@ def test_fresh_clone_champion_predicts_and_serves(fresh_clone: dict[str, Any],
         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(240):
-            try:
-                if requests.get(f"{base}/ping", timeout=2).status_code == 200:
-                    break
-            except (requests.ConnectionError, requests.Timeout):
-                pass
-            if server.poll() is not None:
-                pytest.fail(f"mlflow models serve exited with {server.returncode}")
-            time.sleep(0.5)
-        else:
-            pytest.fail("mlflow models serve did not start")
+        wait_until_up(f"{base}/ping", server)
         resp = requests.post(f"{base}/invocations", timeout=60, json={"dataframe_split": {
             "columns": list(STATES), "data": states.to_numpy().tolist()}})
         assert resp.status_code == 200, resp.text
@@ -181,15 +170,7 @@ def test_a_remote_tracking_server_gets_every_run_and_the_model(
     base = f"http://127.0.0.1:{port}"
     remote_env = {**env, "MLFLOW_TRACKING_URI": base}
     try:
-        for _ in range(240):
-            try:
-                if requests.get(f"{base}/health", timeout=2).status_code == 200:
-                    break
-            except (requests.ConnectionError, requests.Timeout):
-                pass
-            time.sleep(0.5)
-        else:
-            pytest.fail("mlflow server did not start")
+        wait_until_up(f"{base}/health", server)
         out = _ok(_run(["dvc", "repro"], root, remote_env))
         assert out.count("Running stage") == 1 and "Running stage 'sync_tracking'" in out, out
 

@@ -51,6 +51,23 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _run_register_stage(tmp: Path, uri: str, model_dir: Path, out: Path) -> int:
+    """stages/register.py's main in process, in ``tmp`` (no git / DVC repo there: the real
+    repository is never hashed), logging to ``uri``."""
+    spec = importlib.util.spec_from_file_location(f"stage_register_{out.stem}",
+                                                  REPO_ROOT / "stages" / "register.py")
+    stage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stage)
+    with pytest.MonkeyPatch.context() as mp:
+        for name in ("DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
+            mp.delenv(name, raising=False)
+        mp.setenv("MLFLOW_TRACKING_URI", uri)
+        mp.chdir(tmp)
+        return stage.main(["--params", str(tmp / "params.yaml"), "--data-dir",
+                           str(tmp / "processed"), "--model-dir", str(model_dir),
+                           "--evaluation", str(tmp / "evaluate.json"), "--out", str(out)])
+
+
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, subprocess_env):
     """Trained tiny ensemble, registered as champion in ``<tmp>/mlflow.db``, served over HTTP."""
@@ -74,19 +91,11 @@ def served(tmp_path_factory, subprocess_env):
     (tmp / "params.yaml").write_text(yaml.safe_dump({"base": {"seed": 3},
                                                      "tracking": {"required": True}}))
     uri = f"sqlite:///{tmp / 'mlflow.db'}"
-    spec = importlib.util.spec_from_file_location("stage_register_under_test",
-                                                  REPO_ROOT / "stages" / "register.py")
-    stage = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(stage)
     with pytest.MonkeyPatch.context() as mp:
         for name in ("DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
             mp.delenv(name, raising=False)
         mp.setenv("MLFLOW_TRACKING_URI", uri)
-        with pytest.MonkeyPatch.context() as cwd:
-            cwd.chdir(tmp)  # no git / DVC repo here: the real repo is never hashed
-            assert stage.main(["--params", str(tmp / "params.yaml"), "--data-dir", str(data),
-                               "--model-dir", str(model_dir), "--evaluation", str(evaluation),
-                               "--out", str(tmp / "register.json")]) == 0
+        assert _run_register_stage(tmp, uri, model_dir, tmp / "register.json") == 0
         port = _free_port()
         log_path = tmp / "server.log"
         log = log_path.open("wb")
@@ -371,19 +380,7 @@ def test_register_stage_rerun_on_the_same_files_reuses_their_version(served) -> 
     client = MlflowClient(uri)
     before = sorted(int(v.version) for v in client.search_model_versions(
         f"name = '{serving.REGISTERED_NAME}'"))
-    spec = importlib.util.spec_from_file_location("stage_register_rerun",
-                                                  REPO_ROOT / "stages" / "register.py")
-    stage = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(stage)
-    with pytest.MonkeyPatch.context() as mp:
-        for name in ("DVC_ROOT", "DVC_STAGE", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
-            mp.delenv(name, raising=False)
-        mp.setenv("MLFLOW_TRACKING_URI", uri)
-        mp.chdir(tmp)
-        assert stage.main(["--params", str(tmp / "params.yaml"), "--data-dir",
-                           str(tmp / "processed"), "--model-dir", str(served["model_dir"]),
-                           "--evaluation", str(tmp / "evaluate.json"),
-                           "--out", str(tmp / "register_again.json")]) == 0
+    assert _run_register_stage(tmp, uri, served["model_dir"], tmp / "register_again.json") == 0
     again = json.loads((tmp / "register_again.json").read_text())
     assert again["registered_version"] == served["register"]["registered_version"] == 1
     assert "same model files as v1" in again["reason"]

@@ -19,7 +19,7 @@ import yaml
 
 # The copy-and-repro machinery and the session-scoped ``smoke`` fixture (with its snapshot) live
 # in pipeline.py, shared with test_reliability.py; the fixture reaches this module via conftest.py.
-from pipeline import _entries, _ok, _run, _runs
+from pipeline import _entries, _ok, _run, _runs, wait_until_up
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
 
@@ -204,7 +204,6 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
     import signal
     import socket
     import sys
-    import time
 
     import requests
 
@@ -221,15 +220,7 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
         start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(120):
-            try:
-                if requests.get(f"{base}/health", timeout=2).status_code == 200:
-                    break
-            except (requests.ConnectionError, requests.Timeout):  # up, not answering yet
-                pass
-            time.sleep(0.5)
-        else:
-            pytest.fail("mlflow server did not start")
+        wait_until_up(f"{base}/health", server, 60.0)
         api = f"{base}/api/2.0/mlflow"
         exp = requests.get(f"{api}/experiments/get-by-name",
                            params={"experiment_name": "uam-pinn"}).json()["experiment"]
