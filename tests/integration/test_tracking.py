@@ -334,3 +334,41 @@ def test_compute_dep_md5s_unknown_stage(tmp_path: Path) -> None:
     with pytest.raises(LookupError):
         tracking.compute_dep_md5s("nope", repo)
     assert tracking.compute_dep_md5s("a", repo) == {}
+
+
+_HOLD_RUN = textwrap.dedent("""
+    import os, signal, sys, time
+    from uam_pinn.pipeline.tracking import stage_run
+    with stage_run(sys.argv[1], hash_deps=False) as run:
+        print(run.run_id, flush=True)
+        if sys.argv[2] == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(120)
+""")
+
+
+def test_a_stage_start_marks_runs_of_killed_processes_killed(monkeypatch: pytest.MonkeyPatch,
+                                                             tmp_path: Path,
+                                                             migrated_db: Path) -> None:
+    """A SIGKILLed stage leaves its run RUNNING; the next stage of the workspace marks it
+    KILLED. The run of a process that is still alive stays RUNNING."""
+    repo = _make_git_repo(tmp_path / "repo", migrated_db)
+    monkeypatch.chdir(repo)
+    killed = subprocess.run([sys.executable, "-c", _HOLD_RUN, "victim", "kill"], cwd=repo,
+                            capture_output=True, text=True, timeout=120)
+    assert killed.returncode == -9, killed.stderr[-2000:]
+    victim = killed.stdout.split()[0]
+    client = _client(repo)
+    assert client.get_run(victim).info.status == "RUNNING"  # what a SIGKILL leaves
+    live = subprocess.Popen([sys.executable, "-c", _HOLD_RUN, "alive", "hold"], cwd=repo,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        alive = live.stdout.readline().strip()  # its stage start already checked the DB
+        with tracking.stage_run("next", hash_deps=False):
+            pass
+        assert client.get_run(victim).info.status == "KILLED"
+        assert client.get_run(alive).info.status == "RUNNING"
+        assert "process ended" in client.get_run(victim).data.tags["killed_reason"]
+    finally:
+        live.kill()
+        live.wait(timeout=30)

@@ -29,7 +29,7 @@ from uam_pinn.pipeline.tracking.lineage import (
     compute_dep_md5s,
     flatten_params,
 )
-from uam_pinn.serving.tracking_uri import tracking_uri
+from uam_pinn.serving.tracking_uri import resolve_repo_root, tracking_uri
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +219,43 @@ def check_tracking(uri: str | None = None) -> str:
         raise TrackingUnavailable(f"MLflow tracking at {uri} is unreachable ({first})") from None
 
 
+def _process_tags() -> dict[str, str]:
+    """Who runs this stage: host, pid and the process's start time (a pid can be reused)."""
+    import psutil
+
+    me = psutil.Process()
+    return {"host": os.uname().nodename, "pid": str(me.pid),
+            "pid_start": f"{me.create_time():.3f}"}
+
+
+def _alive(pid: str, started: str) -> bool:
+    import psutil
+
+    try:
+        return f"{psutil.Process(int(pid)).create_time():.3f}" == started
+    except (psutil.Error, ValueError):
+        return False
+
+
+def mark_dead_runs_killed(client: MlflowClient, exp_id: str, workspace: str) -> list[str]:
+    """Runs of ``workspace`` on this host left RUNNING by a process that no longer exists (a
+    SIGKILLed stage) are marked KILLED; returns their ids. Runs of live processes, of other
+    hosts or of other workspaces are left alone."""
+    host = os.uname().nodename
+    found = _retry(lambda: client.search_runs(
+        [exp_id], filter_string=f"attributes.status = 'RUNNING' and tags.host = '{host}' and "
+                                f"tags.workspace = '{workspace}'", max_results=1000))
+    killed = []
+    for r in found:
+        tags = r.data.tags
+        if "pid" in tags and not _alive(tags["pid"], tags.get("pid_start", "")):
+            _retry(lambda r=r: client.set_terminated(r.info.run_id, status="KILLED"))
+            _retry(lambda r=r: client.set_tag(r.info.run_id, "killed_reason",
+                                              "its process ended without closing the run"))
+            killed.append(r.info.run_id)
+    return killed
+
+
 @contextlib.contextmanager
 def stage_run(
     stage: str,
@@ -269,8 +306,16 @@ def stage_run(
         yield NullRun(stage)
         return
     client = _client(uri)
+    workspace = str(resolve_repo_root(repo_root))
+    try:
+        gone = mark_dead_runs_killed(client, exp_id, workspace)
+        if gone:
+            log.warning("tracking: %d run(s) of a killed process marked KILLED", len(gone))
+    except Exception as exc:  # noqa: BLE001 - housekeeping must never fail the stage
+        log.warning("tracking: could not check for runs of killed processes: %s", exc)
     dvc_stage = os.environ.get("DVC_STAGE") or stage
-    all_tags: dict[str, Any] = {**_git_tags(), "dvc_stage": dvc_stage}
+    all_tags: dict[str, Any] = {**_git_tags(), "dvc_stage": dvc_stage, "workspace": workspace,
+                                **_process_tags()}
     for env, tag in (("DVC_EXP_NAME", "dvc_exp_name"),
                      ("DVC_EXP_BASELINE_REV", "dvc_exp_baseline_rev")):
         if os.environ.get(env):
