@@ -79,6 +79,7 @@ stages:
       - preprocess
     outs:
       - data/processed/train.parquet
+      - data/processed/val.parquet
       - data/processed/test.parquet
       - data/processed/ood.parquet
       - data/processed/scaler.json

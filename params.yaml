@@ -48,7 +48,10 @@ preprocess:
     method: savgol          # savgol | central
     window: 11
     order: 3
-  train_fraction: 0.8       # per regime x turbulence stratum, whole segments
+  train_fraction: 0.8       # train + validation share per regime x turbulence stratum, whole segments;
+                            # the rest is the test split
+  validation_fraction: 0.125  # share of those held out for validation (0.1 of all): every post-hoc
+                            # choice (filter k, Kalman noise, spreads, recalibration) is fitted on it
   chunk_segments: 100       # segments held in memory at once
 
 model:                      # every network: PINN members, physics-free members, standard NN

@@ -47,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
                             required=params.tracking.required) as run:
         t0 = time.perf_counter()
         res = pre.preprocess_files(raw, args.out_dir, cfg=cfg, chunk_segments=pp.chunk_segments,
-                                   train_fraction=pp.train_fraction, seed=seed, dt=dt)
+                                   train_fraction=pp.train_fraction,
+                                   validation_fraction=pp.validation_fraction, seed=seed, dt=dt)
         stats, split, labels, rows = res.stats, res.split, res.labels, res.rows
         filt = pre.filter_table(stats["segments"])
         split_table = pd.crosstab([labels["regime"], labels["turbulence"]], split).reset_index()
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         sweep = pre.sweep_table(stats["segments"])
         io.write_text(reports / "tables" / "extra_filter_k_sweep.md",
                       f"# Filter fence multiplier k: precision and recall (all 12 signals pooled, "
-                      f"first {stats['segments'].sweep_done} training-file segments, window "
+                      f"first {stats['segments'].sweep_done} validation segments, window "
                       f"{cfg.window})\n\nThe stage uses k = {cfg.k:g}.\n\n"
                       + sweep.to_markdown(floatfmt=".4g") + "\n")
         io.write_text(reports / "tables" / "extra_filter_k_sweep.csv", sweep.to_csv())
@@ -73,9 +74,10 @@ def main(argv: list[str] | None = None) -> int:
                       + split_table.to_markdown(index=False) + "\n")
         metrics = {
             "n_train_segments": int((split == "train").sum()),
+            "n_val_segments": int((split == "val").sum()),
             "n_test_segments": int((split == "test").sum()),
             "n_ood_segments": res.n_ood_segments,
-            "rows_train": rows["train"], "rows_test": rows["test"], "rows_ood": rows["ood"],
+            "rows_train": rows["train"], "rows_val": rows["val"], "rows_test": rows["test"], "rows_ood": rows["ood"],
             "segments_dropped": dropped["segments"], "segments_dropped_ood": dropped["ood"],
             "wall_time_s": time.perf_counter() - t0,
         }

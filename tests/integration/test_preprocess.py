@@ -483,14 +483,15 @@ def processed(sim_raw: Sim, preprocess_main) -> tuple[Path, Path]:
 # ================================================================= 5. stage outputs
 def test_stage_writes_every_output(processed: tuple[Path, Path]) -> None:
     out, reports = processed
-    for name in ("train.parquet", "test.parquet", "ood.parquet", "scaler.json"):
+    for name in ("train.parquet", "val.parquet", "test.parquet", "ood.parquet", "scaler.json"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     for name in ("tables/preprocess_filter.md", "tables/preprocess_filter.csv",
                  "tables/split.md", "metrics/preprocess.json"):
         assert (reports / name).is_file() and (reports / name).stat().st_size > 0, name
     # No temp leftovers in the output dir.
     assert sorted(p.name for p in out.iterdir()) == ["ood.parquet", "scaler.json",
-                                                      "test.parquet", "train.parquet"]
+                                                      "test.parquet", "train.parquet",
+                                                      "val.parquet"]
 
 
 def test_stage_columns_and_segment_split(sim_raw: Sim, processed: tuple[Path, Path]) -> None:
@@ -500,23 +501,27 @@ def test_stage_columns_and_segment_split(sim_raw: Sim, processed: tuple[Path, Pa
                                   columns=["segment_id"])["segment_id"])
     raw_ood = set(pd.read_parquet(sim_raw.raw / "ood.parquet", columns=["segment_id"])["segment_id"])
     ids = {}
-    for name in ("train", "test", "ood"):
+    for name in ("train", "val", "test", "ood"):
         cols = pq.ParquetFile(out / f"{name}.parquet").schema_arrow.names
         for s in STATES:
-            for c in (s, f"{s}_dot", f"{s}_dot_num", f"{s}_norm"):
+            for c in (s, f"{s}_true", f"{s}_dot", f"{s}_dot_num", f"{s}_norm"):
                 assert c in cols, (name, c)
         assert "filter_flags" in cols
         ids[name] = set(pd.read_parquet(out / f"{name}.parquet", columns=["segment_id"])
                         ["segment_id"])
         assert ids[name], name
-    assert not ids["train"] & ids["test"]
-    assert (ids["train"] | ids["test"]) <= raw_ids
-    assert len(ids["train"] | ids["test"]) + metrics["segments_dropped"] == len(raw_ids)
+    assert not ids["train"] & ids["test"] and not ids["val"] & (ids["train"] | ids["test"])
+    fitted = ids["train"] | ids["val"]
+    assert (fitted | ids["test"]) <= raw_ids
+    assert len(fitted | ids["test"]) + metrics["segments_dropped"] == len(raw_ids)
     assert ids["ood"] <= raw_ood and not ids["ood"] & raw_ids
     assert metrics["n_train_segments"] == len(ids["train"])
+    assert metrics["n_val_segments"] == len(ids["val"])
     assert metrics["n_test_segments"] == len(ids["test"])
-    # With 8 segments and train_fraction 0.8: round(6.4) = 6 training segments.
-    assert len(ids["train"]) == round(0.8 * (len(raw_ids) - metrics["segments_dropped"]))
+    # With 8 segments and train_fraction 0.8: round(6.4) = 6 training + validation segments,
+    # of which validation_fraction 0.125 -> round(0.75) = 1 is validation.
+    assert metrics["segments_dropped"] == 0
+    assert len(fitted) == 6 and len(ids["val"]) == 1
 
 
 def _merged(raw: Path, processed_file: Path) -> pd.DataFrame:
@@ -528,11 +533,14 @@ def _merged(raw: Path, processed_file: Path) -> pd.DataFrame:
 def test_stage_keeps_exact_derivatives_and_unflagged_samples(sim_raw: Sim,
                                                              processed: tuple[Path, Path]) -> None:
     out, _ = processed
-    for raw_name, names in (("segments", ("train", "test")), ("ood", ("ood",))):
+    for raw_name, names in (("segments", ("train", "val", "test")), ("ood", ("ood",))):
         for name in names:
             m = _merged(sim_raw.raw / f"{raw_name}.parquet", out / f"{name}.parquet")
             flags = m["filter_flags"].to_numpy().astype(np.int64)
             for j, s in enumerate(STATES):
+                # The truth and the plan are carried through untouched (only the measured
+                # states are filtered).
+                np.testing.assert_array_equal(m[f"{s}_true"], m[f"{s}_true_raw"])
                 # The simulator's exact derivative passes through untouched.
                 np.testing.assert_array_equal(m[f"{s}_dot"], m[f"{s}_dot_raw"])
                 # smoothing_window 0: a sample not flagged keeps its recorded value.
@@ -669,6 +677,10 @@ def _make_bad(case: str, sim: Sim, tmp: Path) -> tuple[Path, Path, Path, tuple[s
         table = pq.read_table(seg)
         pq.write_table(table.drop(["theta"]), seg)
         return raw, params, seg, ("theta",)
+    if case == "no_truth":  # a data set written before the truth columns existed
+        table = pq.read_table(seg)
+        pq.write_table(table.drop([c for c in table.column_names if c.endswith("_true")]), seg)
+        return raw, params, seg, ("predate", "truth", "simulate")
     if case == "nan_state":
         _set_value(seg, "q", float("nan"))
         return raw, params, seg, ("q",)
@@ -700,7 +712,7 @@ def _make_bad(case: str, sim: Sim, tmp: Path) -> tuple[Path, Path, Path, tuple[s
     return raw, params, params, words
 
 
-BAD_CASES = ["missing_column", "nan_state", "inf_state", "empty_file", "truncated",
+BAD_CASES = ["missing_column", "no_truth", "nan_state", "inf_state", "empty_file", "truncated",
              "missing_file", "even_window", "train_fraction"]
 
 
@@ -723,7 +735,7 @@ def test_bad_input_raises_one_line_and_writes_nothing(case: str, sim_raw: Sim, p
     assert _files_under(out, reports) == []
 
 
-@pytest.mark.parametrize("case", ["missing_column", "inf_state", "train_fraction"])
+@pytest.mark.parametrize("case", ["missing_column", "no_truth", "inf_state", "train_fraction"])
 def test_bad_input_cli_exit_code(case: str, sim_raw: Sim, tmp_path: Path) -> None:
     raw, params, named, words = _make_bad(case, sim_raw, tmp_path)
     out, reports = tmp_path / "out", tmp_path / "reports"

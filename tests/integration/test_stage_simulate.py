@@ -260,6 +260,53 @@ def test_recorded_states_integrate_their_derivatives(base: StageResult) -> None:
                 assert np.abs(d[clean]).max() < 6.5 * sigma[s], s
 
 
+def test_measured_is_truth_plus_noise_plus_glitches(base: StageResult) -> None:
+    """measured = truth + sensor noise + injected glitches: away from glitches the difference
+    has zero mean and the configured sigma per state; at a glitch it is the glitch on the one
+    flagged state (at least magnitude_sigma x the floor); the truth integrates its derivatives
+    to round-off (no noise on it)."""
+    dt = base.params["base"]["dt_s"]
+    sigma = {s: SIGMA[g] for g, group in (("x", "xyz"), ("u", "uvw"), ("p", "pqr"),
+                                           ("phi", ("phi", "theta", "psi"))) for s in group}
+    floor = {s: f for f, group in ((1.0, "xyz"), (0.5, "uvw"), (0.01, "pqr"),
+                                   (0.01, ("phi", "theta", "psi"))) for s in group}
+    for df in (base.segments(), base.ood()):
+        glitch = df.injected_glitch.to_numpy()
+        which = df.glitch_state.to_numpy()
+        for j, s in enumerate(STATES):
+            diff = df[s].to_numpy() - df[f"{s}_true"].to_numpy()
+            clean = diff[~glitch]
+            assert abs(clean.mean()) < 5 * sigma[s] / np.sqrt(len(clean)), s
+            assert clean.std() == pytest.approx(sigma[s], rel=0.05), s
+            hit = glitch & (which == j)
+            assert np.all(np.abs(diff[hit]) >= 8.0 * floor[s] - 6 * sigma[s]), s
+            other = glitch & (which != j)  # a glitch on another state leaves this one noisy only
+            assert np.all(np.abs(diff[other]) < 6 * sigma[s]), s
+        for _, g in df.groupby("segment_id"):
+            for s in ("x", "u", "q", "psi"):
+                f, y = g[f"{s}_dot"].to_numpy(), g[f"{s}_true"].to_numpy()
+                # Trapezoid error per step (turbulence and lags are held per step, so it is
+                # not round-off); noise would make its RMS sqrt(2) sigma, 28x this bound.
+                step = y[1:] - y[:-1] - 0.5 * (f[1:] + f[:-1]) * dt
+                assert np.sqrt(np.mean(step ** 2)) < 0.05 * sigma[s], s
+
+
+def test_plan_columns_are_what_the_controller_tracks(base: StageResult) -> None:
+    """The recorded plan (ref_*) is followed: position within tens of ft, heading within a few
+    degrees, and the plan's NED velocity is the time derivative of its position."""
+    dt = base.params["base"]["dt_s"]
+    for df in (base.segments(), base.ood()):
+        for _, g in df.groupby("segment_id"):
+            ref = g[["ref_x", "ref_y", "ref_z"]].to_numpy()
+            pos = g[["x_true", "y_true", "z_true"]].to_numpy()
+            assert np.linalg.norm(ref - pos, axis=1).max() < 150.0
+            assert np.abs(g.ref_psi.to_numpy() - g.psi_true.to_numpy()).max() < np.radians(20)
+            vel = g[["ref_vn", "ref_ve", "ref_vd"]].to_numpy()
+            deriv = np.gradient(ref, dt, axis=0)
+            # float32 storage of the plan: 2e-3 ft at 20,000 ft -> derivative noise ~0.5 ft/s
+            assert np.median(np.abs(deriv - vel)) < 0.5
+
+
 def _dcm_body_to_ned(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """3-2-1 Euler DCM (Stevens & Lewis), shape (n, 3, 3)."""
     cf, sf, ct, st_, cp, sp = (np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta),

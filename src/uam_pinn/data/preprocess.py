@@ -35,7 +35,8 @@ from uam_pinn.data.schema import (
     STATE_DOTS,
     STATES,
 )
-from uam_pinn.data.split import stratified_split
+
+from uam_pinn.data.split import three_way_split
 from uam_pinn.data.validate import DataError, check_finite, open_segments
 
 NUM_DOTS: tuple[str, ...] = tuple(f"{s}_num" for s in STATE_DOTS)  # x_dot_num, ...
@@ -114,6 +115,14 @@ def count_segments(path: Path) -> int:
     return len(ids)
 
 
+def read_labels(path: Path) -> pd.DataFrame:
+    """Per-segment regime and turbulence labels of a segment file (label columns only)."""
+    table = pq.read_table(path, columns=["segment_id", "regime", "turbulence"])
+    df = table.to_pandas()
+    df[["regime", "turbulence"]] = df[["regime", "turbulence"]].astype(str)
+    return df.groupby("segment_id", sort=True).first()
+
+
 def clean_segment(seg: pd.DataFrame, dt: float, cfg: FilterConfig
                   ) -> tuple[pd.DataFrame, np.ndarray]:
     """Filter, smooth and augment one segment. Returns (cleaned frame, flag mask (n_t, 12))."""
@@ -132,8 +141,12 @@ def clean_segment(seg: pd.DataFrame, dt: float, cfg: FilterConfig
 
 
 def pass_one(path: Path, tmp_out: Path, dt: float, cfg: FilterConfig, chunk_segments: int,
-             progress: Callable[[int], None] | None = None) -> PassOneStats:
-    """Filter and augment every segment of ``path`` into ``tmp_out``; collect statistics."""
+             progress: Callable[[int], None] | None = None,
+             sweep_ids: set[int] | None = None) -> PassOneStats:
+    """Filter and augment every segment of ``path`` into ``tmp_out``; collect statistics.
+
+    The fence-multiplier sweep is scored on the first ``cfg.sweep_segments`` segments whose ids
+    are in ``sweep_ids`` (the validation split; None: any segment)."""
     pf = open_segments(path, SEGMENT_COLUMNS)
     stats = PassOneStats()
     writer: pq.ParquetWriter | None = None
@@ -144,7 +157,8 @@ def pass_one(path: Path, tmp_out: Path, dt: float, cfg: FilterConfig, chunk_segm
                 cleaned, mask = clean_segment(seg, dt, cfg)
                 glitch = seg["glitch_state"].to_numpy()
                 truth = glitch[:, None] == np.arange(len(STATES))[None, :]
-                if stats.sweep_done < cfg.sweep_segments:
+                if stats.sweep_done < cfg.sweep_segments and (sweep_ids is None
+                                                                or int(sid) in sweep_ids):
                     _score_sweep(stats, seg[list(STATES)].to_numpy(dtype=float), truth, cfg)
                 stats.flagged += mask.sum(axis=0)
                 stats.true_pos += (mask & truth).sum(axis=0)
@@ -270,17 +284,20 @@ class PreprocessResult:
     file's segments, and the rows written per split."""
 
     stats: dict[str, PassOneStats]
-    split: pd.Series  # segment_id -> "train" / "test"
+    split: pd.Series  # segment_id -> "train" / "val" / "test"
     labels: pd.DataFrame  # per kept training-file segment, indexed by segment_id
     rows: dict[str, int]
     n_ood_segments: int
 
 
 def preprocess_files(raw: dict[str, Path], out_dir: Path, *, cfg: FilterConfig,
-                     chunk_segments: int, train_fraction: float, seed: int, dt: float
-                     ) -> PreprocessResult:
-    """Raw ``segments`` and ``ood`` files -> ``out_dir/{train,test,ood}.parquet`` and
+                     chunk_segments: int, train_fraction: float, validation_fraction: float,
+                     seed: int, dt: float) -> PreprocessResult:
+    """Raw ``segments`` and ``ood`` files -> ``out_dir/{train,val,test,ood}.parquet`` and
     ``scaler.json`` (fitted on the training segments only).
+
+    Only the measured states are filtered, differentiated and scaled; the true states
+    (``<state>_true``), the plan (``ref_*``) and the other columns are carried through unchanged.
 
     Works in a temporary folder beside ``out_dir`` and moves the outputs into place only when
     all of them are complete, so a failure leaves no partial output.
@@ -292,18 +309,22 @@ def preprocess_files(raw: dict[str, Path], out_dir: Path, *, cfg: FilterConfig,
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp.", dir=out_dir.parent))
     try:
+        # The split is fixed from the raw labels first, so the filter sweep can be scored on
+        # validation segments only; segments the filter drops then leave their split.
+        split = three_way_split(read_labels(raw["segments"]), train_fraction,
+                                validation_fraction, seed)
+        val_ids = {int(i) for i in split.index[split == "val"]}
         stats = {}
         for name, path in raw.items():
             with tqdm(total=count_segments(path), desc=f"preprocess {name}", unit="seg") as bar:
                 stats[name] = pass_one(path, tmp / f"{name}.parquet", dt, cfg, chunk_segments,
-                                       bar.update)
+                                       bar.update, val_ids if name == "segments" else set())
         labels = pd.DataFrame(stats["segments"].labels).set_index("segment_id")
-        split = stratified_split(labels, train_fraction, seed)
+        split = split.loc[labels.index]
         scaler = fit_scaler(stats["segments"].labels, set(split.index[split == "train"]))
-        finals = {"train": out_dir / "train.parquet", "test": out_dir / "test.parquet",
-                  "ood": out_dir / "ood.parquet"}
+        finals = {name: out_dir / f"{name}.parquet" for name in ("train", "val", "test", "ood")}
         staged = {k: tmp / f"final_{k}.parquet" for k in finals}
-        rows = pass_two(tmp / "segments.parquet", {k: staged[k] for k in ("train", "test")},
+        rows = pass_two(tmp / "segments.parquet", {k: staged[k] for k in ("train", "val", "test")},
                         split.to_dict(), scaler)
         ood_ids = {lab["segment_id"]: "ood" for lab in stats["ood"].labels}
         rows.update(pass_two(tmp / "ood.parquet", {"ood": staged["ood"]}, ood_ids, scaler))

@@ -8,6 +8,12 @@ from __future__ import annotations
 
 STATES: tuple[str, ...] = ("x", "y", "z", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
 STATE_DOTS: tuple[str, ...] = tuple(f"{s}_dot" for s in STATES)
+#: Noise-free states (``measured = truth + sensor noise + glitches``, ``sim.sensors``): every
+#: forecast and uncertainty score is computed against these.
+TRUE_STATES: tuple[str, ...] = tuple(f"{s}_true" for s in STATES)
+#: The flight plan the controller tracks at each sample: reference NED position (ft), NED
+#: velocity (ft/s) and heading (rad, unwrapped).
+PLAN: tuple[str, ...] = ("ref_x", "ref_y", "ref_z", "ref_vn", "ref_ve", "ref_vd", "ref_psi")
 FORCES: tuple[str, ...] = ("X", "Y", "Z")
 MOMENTS: tuple[str, ...] = ("L", "M", "N")
 FORCES_MOMENTS: tuple[str, ...] = FORCES + MOMENTS
@@ -25,7 +31,8 @@ REFERENCES: tuple[str, ...] = ("ramp", "sinusoid", "bezier")
 
 #: Every column of ``segments.parquet`` / ``ood.parquet`` in file order.
 SEGMENT_COLUMNS: tuple[str, ...] = (
-    LABELS + STATES + STATE_DOTS + FORCES_MOMENTS + AIR_DATA + WIND + TURBULENCE + GLITCH
+    LABELS + STATES + TRUE_STATES + STATE_DOTS + FORCES_MOMENTS + AIR_DATA + WIND + TURBULENCE
+    + PLAN + GLITCH
 )
 
 #: How the project writes its Parquet files: zstd, and dictionary encoding only for the
@@ -48,11 +55,17 @@ UNITS: dict[str, str] = {
     "wind_n": "ft/s", "wind_e": "ft/s", "wind_d": "ft/s",
     "turb_u": "ft/s", "turb_v": "ft/s", "turb_w": "ft/s",
     "injected_glitch": "-", "glitch_state": "index into STATES, -1 = none",
+    "ref_x": "ft", "ref_y": "ft", "ref_z": "ft", "ref_vn": "ft/s", "ref_ve": "ft/s",
+    "ref_vd": "ft/s", "ref_psi": "rad",
 }
+UNITS.update({f"{s}_true": UNITS[s] for s in STATES})
 
 DESCRIPTIONS: dict[str, str] = {
     "wind_n": "mean wind + discrete gusts, NED (velocity of the air mass)",
     "turb_u": "Dryden turbulence velocity, body axes",
+    "x": "measured state (truth + sensor noise + glitches); likewise for every state",
+    "x_true": "noise-free state; likewise for every <state>_true",
+    "ref_x": "flight plan the controller tracks (reference position, velocity, heading)",
     "injected_glitch": "True where an outlier was injected into one recorded state",
     "glitch_state": "which state was glitched (index into STATES), -1 where none",
 }

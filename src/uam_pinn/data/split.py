@@ -1,4 +1,4 @@
-"""Segment-level train/test split, stratified by regime and turbulence level.
+"""Segment-level train / validation / test split, stratified by regime and turbulence level.
 
 Whole segments go to one split, so no test segment contributes a single training pair.
 """
@@ -37,4 +37,19 @@ def stratified_split(labels: pd.DataFrame, train_fraction: float, seed: int,
     out = pd.Series("test", index=labels.index, name="split", dtype=object)
     for ids, k in zip(groups, n_train):
         out.loc[rng.permutation(ids)[:k]] = "train"
+    return out
+
+
+def three_way_split(labels: pd.DataFrame, train_fraction: float, validation_fraction: float,
+                    seed: int, strata: tuple[str, ...] = ("regime", "turbulence")) -> pd.Series:
+    """Assign each segment to 'train', 'val' or 'test', stratified.
+
+    The test split is exactly ``stratified_split(labels, train_fraction, seed)``'s (so adding the
+    validation split leaves the test segments unchanged); ``validation_fraction`` of the rest
+    goes to 'val' by the same stratified rule with its own shuffle.
+    """
+    out = stratified_split(labels, train_fraction, seed, strata)
+    rest = labels.loc[out.index[out == "train"]]
+    inner = stratified_split(rest, 1.0 - validation_fraction, seed + 0x7A1, strata)
+    out.loc[inner.index[inner == "test"]] = "val"
     return out

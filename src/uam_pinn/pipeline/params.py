@@ -251,6 +251,7 @@ class PreprocessParams(_Section):
     filter: FilterParams = FilterParams()
     derivative: DerivativeParams = DerivativeParams()
     train_fraction: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.8
+    validation_fraction: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.125
     chunk_segments: Annotated[int, Field(ge=1, le=10_000)] = 100
 
 

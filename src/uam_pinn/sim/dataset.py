@@ -30,12 +30,14 @@ from uam_pinn.data.schema import (
     PARQUET_WRITE_OPTIONS,
     SEGMENT_COLUMNS,
     STATES,
+    TRUE_STATES,
 )
 from uam_pinn.io import OutputError
 from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
 from uam_pinn.physics.eom import state_derivative
 from uam_pinn.sim.config import DatasetConfig
 from uam_pinn.sim.reference import plan_run
+from uam_pinn.sim.sensors import measure
 from uam_pinn.sim.simulate import (
     LOGGED,
     ChunkResult,
@@ -57,11 +59,6 @@ from uam_pinn.sim.vehicle import LiftCruiseVehicle
 TaskMap = Callable[..., list]
 
 TRAIN_STREAM, OOD_STREAM = 0, 1
-#: Floor of the glitch size per state group (ft, ft/s, rad/s, rad): a glitch on a nearly
-#: constant signal must still be an outlier.
-_GLITCH_FLOOR = np.array([1.0] * 3 + [0.5] * 3 + [0.01] * 3 + [0.01] * 3)
-
-
 _ARROW_TYPES = {"segment_id": pa.int64(), "regime": pa.string(), "turbulence": pa.string(),
                 "reference": pa.string(), "injected_glitch": pa.bool_(), "glitch_state": pa.int8()}
 #: Schema of the segment files (floats unless listed above).
@@ -130,26 +127,6 @@ def _environment(rng: np.random.Generator, spec: RunSpec, params: DatasetConfig,
     return RunEnvironment(w20, wind_ned, t0, dur, amp, noise, init)
 
 
-def _corrupt(rng: np.random.Generator, states: np.ndarray, params: DatasetConfig
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Add sensor noise and glitches to one segment's states (n_t, 12)."""
-    n_t = states.shape[0]
-    noisy = states.copy()
-    sn = params.sensor_noise
-    sigma = np.repeat([sn.position_ft, sn.velocity_fps, sn.rate_rps, sn.angle_rad], 3)
-    eta = rng.standard_normal(states.shape)
-    if sn.enabled:
-        noisy += eta * sigma
-    flagged = rng.random(n_t) < params.glitches.rate
-    which = rng.integers(0, len(STATES), n_t)
-    sign = rng.choice([-1.0, 1.0], n_t)
-    size = params.glitches.magnitude_sigma * np.maximum(states.std(axis=0), _GLITCH_FLOOR)
-    rows = np.flatnonzero(flagged)
-    noisy[rows, which[rows]] += sign[rows] * size[which[rows]]
-    glitch_state = np.where(flagged, which, -1).astype(np.int8)
-    return noisy, flagged, glitch_state
-
-
 def _simulate(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
               progress: Callable[[int], None] | None) -> ChunkResult:
     """Draw every run's plan and disturbances from its own generators and integrate the chunk."""
@@ -191,16 +168,21 @@ def _tables(specs: list[RunSpec], samples: np.ndarray, rows: np.ndarray, params:
         # contiguous array, with no per-run pieces to concatenate. Transposed run by run, the
         # source stays in cache (3x faster than one transposing copy of the group).
         cols = np.empty((samples.shape[2], len(group), window))
+        true_cols = np.empty((len(STATES), len(group), window))
         flags, glitch_states = [], []
         for j, spec in enumerate(group):
             run = samples[rows[start + j]]
             cols[:, j] = run.T
-            states, flagged, glitch_state = _corrupt(
-                np.random.default_rng([seed, spec.stream, spec.index, 1]), run[:, :12], params)
+            true_cols[:, j] = cols[:12, j]
+            states, flagged, glitch_state = measure(
+                np.random.default_rng([seed, spec.stream, spec.index, 1]), run[:, :12],
+                params.sensor_noise, params.glitches)
             cols[:12, j] = states.T  # the recorded (noisy) states replace the clean ones
             flags.append(flagged)
             glitch_states.append(glitch_state)
         arrays = {name: pa.array(cols[i].reshape(-1)) for i, name in enumerate(LOGGED)}
+        arrays.update({name: pa.array(true_cols[i].reshape(-1))
+                       for i, name in enumerate(TRUE_STATES)})
         arrays["segment_id"] = pa.array(np.repeat(
             np.array([_segment_id(s, params) for s in group], dtype=np.int64), window))
         arrays["t"] = pa.array(np.tile(np.arange(window) * dt, len(group)))

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from uam_pinn.data.schema import STATES
+from uam_pinn.data.schema import PLAN, STATES
 from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
 from uam_pinn.physics.constants import RHO_SEA_LEVEL
 from uam_pinn.physics.eom import state_derivative
@@ -68,6 +68,7 @@ BLOCK_STEPS = 1000
 LOGGED: tuple[str, ...] = (
     STATES + tuple(f"{s}_dot" for s in STATES) + ("X", "Y", "Z", "L", "M", "N")
     + ("airspeed", "alpha", "beta", "wind_n", "wind_e", "wind_d", "turb_u", "turb_v", "turb_w")
+    + PLAN
 )
 
 
@@ -325,17 +326,18 @@ def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, 
         fm, air = forces_moments(vehicle, state, wind_b, eff)
         sdot = state_derivative(state, fm, body, trig)
         airspeed = air.airspeed
+        refk = ref_blocks[block][offset]
+        refk = (refk if full else refk[live.rows]).astype(np.float64)
         rec = k >= live.k0  # runs past their window's end were dropped above
         if np.any(rec):
             r = np.flatnonzero(rec)
+            # The plan as recorded: reference position, velocity and heading (not acceleration).
             out[live.rows[r], k - live.k0[r]] = np.concatenate(
                 [state[r], sdot[r], fm[r], air.airspeed[r, None], air.alpha[r, None],
-                 air.beta[r, None], wind_ned[r], turb[r]], axis=1)
+                 air.beta[r, None], wind_ned[r], turb[r], refk[r, 0:6], refk[r, 9:10]], axis=1)
         diverged[live.rows] |= _diverged(state)
         if k == n_steps:
             break
-        refk = ref_blocks[block][offset]
-        refk = (refk if full else refk[live.rows]).astype(np.float64)
         cmd = controller(state, air, eff, ReferenceSample(refk[:, 0:3], refk[:, 3:6], refk[:, 6:9],
                                                           refk[:, 9], refk[:, 10]), dcm)
         cmd_act = np.concatenate([cmd.rotor_omega, cmd.pusher_omega[:, None], cmd.surfaces], axis=1)
