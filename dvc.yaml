@@ -16,6 +16,12 @@ plots:
       y:
         reports/plots/calibration.csv: observed
       title: Calibration of one-step predictions (test, combined variance)
+  - forecast_error_vs_horizon:
+      x: horizon_s
+      y:
+        reports/plots/forecast_error_vs_horizon.csv: [constant_velocity, constant_acceleration,
+          constant_turn, imm, pinn, physics_free, standard_nn, gmr, persistence]
+      title: Forecast protocol, test split - median 3-D position error vs the truth (ft) by horizon (s)
   - error_vs_horizon:
       template: simple
       x: horizon_s
@@ -105,6 +111,7 @@ stages:
       - src/uam_pinn/models
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
       - src/uam_pinn/data/pairs.py
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/data/validate.py
@@ -142,6 +149,7 @@ stages:
       - src/uam_pinn/models
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
       - src/uam_pinn/data/pairs.py
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/data/validate.py
@@ -181,6 +189,7 @@ stages:
       - src/uam_pinn/models
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
       - src/uam_pinn/data/pairs.py
       - src/uam_pinn/data/scaler.py
       - src/uam_pinn/data/schema.py
@@ -258,6 +267,53 @@ stages:
           cache: false
       - reports/plots/error_vs_horizon.csv:
           cache: false
+  forecast:
+    cmd: python stages/forecast.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
+    deps:
+      - stages/forecast.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/evaluation
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/scaler.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/reporting/forecast.py
+      - src/uam_pinn/reporting/forecast_tables.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - data/processed/train.parquet
+      - data/processed/val.parquet
+      - data/processed/test.parquet
+      - data/processed/ood.parquet
+      - data/processed/scaler.json
+      - models/pinn
+      - models/baselines
+    params:
+      - base
+      - forecast
+    outs:
+      - reports/tables/forecast.md:
+          cache: false
+      - reports/tables/forecast_ood.md:
+          cache: false
+      - reports/figures/extra_forecast_error_vs_horizon.png:
+          cache: false
+    metrics:
+      - reports/metrics/forecast.json:
+          cache: false
+    plots:
+      - reports/plots/forecast_error_vs_horizon.csv:
+          cache: false
+      - reports/plots/forecast_error_vs_horizon_ood.csv:
+          cache: false
   register:
     cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --out reports/metrics/register.json
     deps:
@@ -288,6 +344,8 @@ stages:
     deps:
       - stages/report.py
       - src/uam_pinn/reporting/report.py
+      - src/uam_pinn/reporting/forecast_tables.py
+      - src/uam_pinn/reporting/forecast_tables.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/stage.py
@@ -296,6 +354,7 @@ stages:
       - reports/metrics/train_pinn.json
       - reports/metrics/train_baselines.json
       - reports/metrics/evaluate.json
+      - reports/metrics/forecast.json
       - reports/tables/table1.json
     outs:
       - reports/REPORT.md:

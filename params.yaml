@@ -103,5 +103,15 @@ evaluate:
   rollout_horizons_s: [0.1, 1.0, 5.0, 10.0, 20.0]
   coverage_levels: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
 
+forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
+  origin_step_s: 0.5        # a forecast origin every 0.5 s of each test / OOD segment ...
+  history_s: 2.0            # ... once 2 s of measured history exist
+  horizons_s: [0.5, 1.0, 2.0, 5.0, 10.0, 15.0]   # a horizon is scored where the segment holds its truth
+  fit_window_s: 1.0         # kinematic baselines: least-squares fit over the last 1 s of positions
+  imm_rate_hz: 20.0         # IMM Kalman update rate (the 200 Hz history is subsampled)
+  imm_tune_origins: 2000    # validation origins the IMM noise grid search sees
+  n_paths: 8                # sample paths of a single probabilistic model (GMR); ensembles: one per member
+  n_boot: 1000              # paired bootstrap resamples (over segments) per interval
+
 tracking:
   required: false           # false: tracking server unreachable -> one warning, outputs still written

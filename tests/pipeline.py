@@ -34,6 +34,8 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
     "baselines": {"gmr": {"n_components": 2, "covariance_type": "full", "max_samples": 200,
                           "max_iter": 100, "reg_covar": 1e-6}},
     "evaluate": {"stride": 20, "rollout_horizons_s": [0.05, 0.5, 2.0]},
+    "forecast": {"history_s": 1.0, "fit_window_s": 0.5, "horizons_s": [0.5, 1.0, 2.0],
+                 "imm_tune_origins": 10, "n_boot": 100, "n_paths": 2},
 }
 
 

@@ -593,6 +593,8 @@ def _segments_frame(lengths: dict[int, int], regimes: dict[int, str]) -> pd.Data
         cols = {"segment_id": np.full(n, sid), "t": i * 0.005, "regime": [regimes[sid]] * n}
         for c, name in enumerate(STATES + STATE_DOTS + FORCES_MOMENTS):
             cols[name] = 1000.0 * sid + i + 0.001 * c
+        for c, name in enumerate(STATES):  # the truth: the measured value + 0.5 (told apart)
+            cols[f"{name}_true"] = 1000.0 * sid + i + 0.001 * c + 0.5
         frames.append(pd.DataFrame(cols))
     df = pd.concat(frames, ignore_index=True)
     df["regime"] = df["regime"].astype("category")
@@ -619,6 +621,9 @@ def test_eval_pairs_stay_inside_segments_and_respect_stride():
         assert np.all(seg_t == sid) and np.all(seg_n == sid)
         np.testing.assert_allclose(pairs.s_t[row] - 1000 * sid, i + 0.001 * np.arange(12))
         np.testing.assert_allclose(pairs.s_next[row] - 1000 * sid, i + h + 0.001 * np.arange(12))
+        # the scoring target is the truth at the same sample (not the measured value)
+        np.testing.assert_allclose(pairs.s_next_true[row] - 1000 * sid,
+                                   i + h + 0.001 * np.arange(12) + 0.5)
         np.testing.assert_allclose(pairs.sdot_t[row] - 1000 * sid,
                                    i + 0.001 * np.arange(12, 24))
         np.testing.assert_allclose(pairs.fm_next[row] - 1000 * sid,
@@ -638,8 +643,9 @@ def test_segment_starts_and_truth_cut_to_shortest():
     assert list(ids) == [1, 3, 4]
     assert list(regimes) == ["hover", "cruise", "transition"]
     assert truth.shape == (3, 6, 12)
-    np.testing.assert_array_equal(s0, truth[:, 0])
-    np.testing.assert_allclose(truth[1, :, 0], 3000.0 + np.arange(6))
+    # s0 is the first measured state (the model's input), truth the true trajectory
+    np.testing.assert_array_equal(s0, truth[:, 0] - 0.5)
+    np.testing.assert_allclose(truth[1, :, 0], 3000.5 + np.arange(6))
     s0, truth, ids, _ = segment_starts_and_truth(df, 2)
     assert list(ids) == [1, 3] and truth.shape == (2, 6, 12)
 
@@ -672,7 +678,8 @@ def _profile_pairs(n: int, seed: int) -> tuple[EvalPairs, np.ndarray]:
     direction = rng.normal(size=(n, 3))
     sdot[:, 3:6] = direction / np.linalg.norm(direction, axis=1, keepdims=True) * accel[:, None]
     sdot[:, 6:9] = rng.normal(0, 100.0, (n, 3))  # angular acceleration must not count
-    pairs = EvalPairs(s_t=np.zeros((n, 12)), s_next=np.zeros((n, 12)), sdot_t=sdot,
+    pairs = EvalPairs(s_t=np.zeros((n, 12)), s_next=np.zeros((n, 12)),
+                      s_next_true=np.zeros((n, 12)), sdot_t=sdot,
                       fm_next=np.zeros((n, 6)), segment_id=np.zeros(n, int),
                       t=np.arange(n) * 0.005, regime=regime)
     return pairs, accel

@@ -100,7 +100,7 @@ FLOAT_LEAVES = [p for p, a in LEAVES if a is float]
 BOOL_LEAVES = [p for p, a in LEAVES if a is bool]
 LIST_LEAVES = [p for p, a in LEAVES if typing.get_origin(a) is list]
 # Lists whose length is free (a sweep of values): one or three floats are valid there.
-FREE_LENGTH_LISTS = {"preprocess.filter.k_sweep", "evaluate.rollout_horizons_s",
+FREE_LENGTH_LISTS = {"preprocess.filter.k_sweep", "evaluate.rollout_horizons_s", "forecast.horizons_s",
                      "evaluate.coverage_levels"}
 LITERAL_LEAVES = [p for p, a in LEAVES if typing.get_origin(a) is typing.Literal]
 

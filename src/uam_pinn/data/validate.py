@@ -13,12 +13,55 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from uam_pinn.data.schema import STATE_DOTS, STATES
+from uam_pinn.data.schema import STATE_DOTS, STATES, TRUE_STATES
 from uam_pinn.errors import UserError
 
 
 class DataError(UserError, ValueError):
     """Input data that cannot be used; the message names the file and column."""
+
+
+#: Columns that hold text labels; ``injected_glitch`` holds booleans. Every other column a
+#: reader asks for (ids, states, derivatives, forces, air data, wind, ``t``, and columns added
+#: later such as ``<state>_true`` or ``ref_*``) must hold numbers (integers or floats).
+TEXT_COLUMNS = ("regime", "turbulence", "reference")
+BOOL_COLUMNS = ("injected_glitch",)
+
+
+def _kind(t: pa.DataType) -> str:
+    if pa.types.is_dictionary(t):
+        t = t.value_type
+    if pa.types.is_boolean(t):
+        return "booleans"
+    if pa.types.is_integer(t):
+        return "integers"
+    if pa.types.is_floating(t):
+        return "floating-point numbers"
+    if pa.types.is_string(t) or pa.types.is_large_string(t):
+        return "text"
+    return str(t)
+
+
+def check_dtypes(schema: pa.Schema, path: str | Path, columns: tuple[str, ...]) -> None:
+    """Raise a one-line :class:`DataError` naming the file and the first of ``columns`` whose
+    Arrow type is not what the column holds (text labels, booleans, else numbers).
+
+    A state column written as strings (``"1.5"``) or booleans is refused here, before numpy
+    would fail on it without naming the file.
+    """
+    for col in columns:
+        if col not in schema.names:
+            continue  # missing columns are reported by the caller's own check
+        t = schema.field(col).type
+        got = _kind(t)
+        if col in TEXT_COLUMNS:
+            ok, want = got == "text", "text"
+        elif col in BOOL_COLUMNS:
+            ok, want = got in ("booleans", "integers"), "booleans"
+        else:
+            ok, want = got in ("integers", "floating-point numbers"), "numbers (float or int)"
+        if not ok:
+            raise DataError(f"{path}: column {col} holds {got} ({t}); it must hold {want}")
 
 
 def open_segments(path: str | Path, required: tuple[str, ...]) -> pq.ParquetFile:
@@ -31,8 +74,13 @@ def open_segments(path: str | Path, required: tuple[str, ...]) -> pq.ParquetFile
     except (pa.ArrowInvalid, OSError) as err:
         raise DataError(f"{path}: not a readable Parquet file ({str(err).splitlines()[0]})") from None
     missing = [c for c in required if c not in pf.schema_arrow.names]
+    no_truth = [c for c in missing if c in TRUE_STATES]
+    if no_truth:
+        raise DataError(f"{path}: the data predate the truth columns (no {no_truth[0]}); "
+                        "rerun the simulate stage (dvc repro simulate)")
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}")
+    check_dtypes(pf.schema_arrow, path, required)
     if pf.metadata.num_rows == 0:
         raise DataError(f"{path}: file has no rows")
     return pf

@@ -11,6 +11,10 @@ predicted state, the same for every model (no gradients needed):
 divided by the training std of each derivative and reported as RMS (dimensionless). The
 recorded next state gives the reference value: sensor noise on the recorded states makes it
 non-zero.
+
+Inputs are measured states; point and uncertainty scores are against the true next state
+(``<state>_true``). The point scores against the measured next state are kept as a secondary,
+labelled entry (``point_measured``): at 5 ms they are dominated by the sensor noise of the target.
 """
 
 from __future__ import annotations
@@ -22,12 +26,12 @@ import numpy as np
 import pandas as pd
 
 from uam_pinn.data.pairs import pair_starts
-from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES, UNITS
+from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES, TRUE_STATES, UNITS
 from uam_pinn.evaluation import uncertainty
 from uam_pinn.models.predictor import Prediction, Predictor
 from uam_pinn.physics.eom import RigidBody, state_derivative
 
-EVAL_COLUMNS = ("segment_id", "t", "regime") + STATES + STATE_DOTS + FORCES_MOMENTS
+EVAL_COLUMNS = ("segment_id", "t", "regime") + STATES + TRUE_STATES + STATE_DOTS + FORCES_MOMENTS
 TRANS, ROT = slice(3, 6), slice(6, 9)
 
 
@@ -36,7 +40,8 @@ class EvalPairs:
     """One-step evaluation pairs, physical units; arrays (N, .) and labels (N,)."""
 
     s_t: np.ndarray
-    s_next: np.ndarray
+    s_next: np.ndarray  # measured
+    s_next_true: np.ndarray
     sdot_t: np.ndarray
     fm_next: np.ndarray
     segment_id: np.ndarray
@@ -54,6 +59,7 @@ def eval_pairs(df: pd.DataFrame, horizon_steps: int, stride: int) -> EvalPairs:
         s = seg[list(STATES)].to_numpy(np.float64)
         parts["s_t"].append(s[i])
         parts["s_next"].append(s[i + horizon_steps])
+        parts["s_next_true"].append(seg[list(TRUE_STATES)].to_numpy(np.float64)[i + horizon_steps])
         parts["sdot_t"].append(seg[list(STATE_DOTS)].to_numpy(np.float64)[i])
         parts["fm_next"].append(seg[list(FORCES_MOMENTS)].to_numpy(np.float64)[i + horizon_steps])
         parts["segment_id"].append(np.full(len(i), sid))
@@ -121,10 +127,11 @@ def evaluate_model(model: Predictor, pairs: EvalPairs, half_range: np.ndarray,
     pred = model.predict(pairs.s_t)
     elapsed = time.perf_counter() - t0
     out = {"predict_time_s": elapsed, "predict_us_per_sample": 1e6 * elapsed / len(pairs),
-           "point": point_metrics(pred.mean, pairs.s_next, half_range),
+           "point": point_metrics(pred.mean, pairs.s_next_true, half_range),
+           "point_measured": point_metrics(pred.mean, pairs.s_next, half_range),
            "physics": physics_residual(pairs.s_t, pred.mean, pairs.sdot_t, pairs.fm_next,
                                        model.horizon_steps * dt_s, body, deriv_std)}
     if pred.probabilistic:
-        out["uncertainty"] = uncertainty_metrics(pred, pairs.s_next, half_range, levels)
+        out["uncertainty"] = uncertainty_metrics(pred, pairs.s_next_true, half_range, levels)
         out.update(sigma_profile(pred, pairs, half_range))
     return out, pred

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from uam_pinn.data.schema import STATES
+from uam_pinn.data.schema import STATES, TRUE_STATES
 from uam_pinn.evaluation.uncertainty import interval_z
 from uam_pinn.models.predictor import Predictor
 
@@ -60,16 +60,17 @@ def rollout(model: Predictor, s0: np.ndarray, n_steps: int, progress: bool = Fal
 
 def segment_starts_and_truth(df: pd.DataFrame, n_segments: int = 0
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """First state, the recorded trajectory (S, T, 12), segment ids and regimes of the first
-    ``n_segments`` segments by id (0 = all). Segments are cut to the shortest length."""
+    """First measured state, the true trajectory (S, T, 12), segment ids and regimes of the
+    first ``n_segments`` segments by id (0 = all). Segments are cut to the shortest length."""
     groups = list(df.groupby("segment_id", sort=True))
     if n_segments:
         groups = groups[:n_segments]
     length = min(len(g) for _, g in groups)
-    truth = np.stack([g[list(STATES)].to_numpy(np.float64)[:length] for _, g in groups])
+    truth = np.stack([g[list(TRUE_STATES)].to_numpy(np.float64)[:length] for _, g in groups])
+    s0 = np.stack([g[list(STATES)].to_numpy(np.float64)[0] for _, g in groups])
     ids = np.array([sid for sid, _ in groups])
     regimes = np.array([str(g["regime"].iloc[0]) for _, g in groups])
-    return truth[:, 0], truth, ids, regimes
+    return s0, truth, ids, regimes
 
 
 def horizon_metrics(roll: Rollout, truth: np.ndarray, horizon_steps: int, dt_s: float,

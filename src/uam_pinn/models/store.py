@@ -3,6 +3,11 @@
 ``config.json`` holds everything needed to rebuild the predictor from the files alone:
 architecture, output parameterisation, horizon, members and shards, the seeds, the
 normalisation statistics and the sha256 of the ``scaler.json`` it was trained with.
+
+Each shard's safetensors metadata holds ``tensors_sha256``, a digest of its tensors (names,
+dtypes, shapes and bytes; :func:`tensor_digest`). Loading recomputes it and refuses a shard
+whose tensors changed (a flipped byte), a shard without one (written before the digest
+existed: retrain) and a shard holding NaN/inf weights, each with one line naming the file.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from uam_pinn.models.config import ModelConfig, build_predictor
 from uam_pinn.models.pinn import Normalisation, StatePredictor
 
 CONFIG = "config.json"
+#: safetensors metadata key of a shard's :func:`tensor_digest`.
+DIGEST_KEY = "tensors_sha256"
 
 
 def sha256_file(path: str | Path) -> str:
@@ -31,10 +38,21 @@ def shard_file(directory: Path, shard: int) -> Path:
     return Path(directory) / f"shard_{shard:03d}.safetensors"
 
 
+def tensor_digest(tensors: dict[str, torch.Tensor]) -> str:
+    """sha256 over each tensor's name, dtype, shape and raw bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def save_shard(directory: Path, shard: int, predictor: StatePredictor) -> Path:
     """Write one shard's weights atomically (member ids in the safetensors metadata)."""
     tensors = {k: v.detach().cpu().contiguous() for k, v in predictor.head.body.state_dict().items()}
-    meta = {"member_ids": json.dumps(list(predictor.head.body.member_ids))}
+    meta = {"member_ids": json.dumps(list(predictor.head.body.member_ids)),
+            DIGEST_KEY: tensor_digest(tensors)}
     dest = shard_file(directory, shard)
     with atomic_path(dest, suffix=".safetensors") as tmp:
         save_file(tensors, str(tmp), metadata=meta)
@@ -55,6 +73,24 @@ def save_config(directory: Path, model: ModelConfig, norm: Normalisation, member
         "scaler_sha256": scaler_sha256,
         **extra,
     })
+
+
+def check_tensors(path: Path, tensors: dict[str, torch.Tensor], stored: str | None) -> None:
+    """Refuse a shard whose tensors do not hash to the digest stored with them, that has no
+    digest, or that holds a NaN/inf weight (one-line ValueError naming the file)."""
+    if stored is None:
+        raise ValueError(f"{path}: no {DIGEST_KEY} in the shard's metadata (written before "
+                         "model files carried a digest); retrain the model (dvc repro "
+                         "train_pinn train_baselines)")
+    if tensor_digest(tensors) != stored:
+        raise ValueError(f"{path}: tensor data do not match the digest stored with them "
+                         f"({DIGEST_KEY} {stored[:12]}...); the file is corrupt: restore it "
+                         "(dvc checkout) or retrain")
+    for k in sorted(tensors):
+        n_bad = int((~torch.isfinite(tensors[k])).sum())
+        if n_bad:
+            raise ValueError(f"{path}: tensor {k} holds {n_bad} NaN/inf weight(s); every "
+                             "weight must be finite (retrain, e.g. with a smaller train.lr)")
 
 
 def load_ensemble(directory: str | Path) -> tuple[StatePredictor, dict]:
@@ -96,7 +132,8 @@ def load_ensemble(directory: str | Path) -> tuple[StatePredictor, dict]:
         try:
             tensors = load_file(str(path))
             with safe_open(str(path), framework="pt") as handle:
-                stored_ids = json.loads((handle.metadata() or {}).get("member_ids", "null"))
+                meta = handle.metadata() or {}
+            stored_ids = json.loads(meta.get("member_ids", "null"))
         except (FileNotFoundError, SafetensorError, OSError, json.JSONDecodeError) as err:
             raise ValueError(f"{path}: cannot read shard ({err})") from None
         if stored_ids != list(ids):
@@ -111,6 +148,7 @@ def load_ensemble(directory: str | Path) -> tuple[StatePredictor, dict]:
                                  f"config's architecture {want} (model.hidden "
                                  f"{list(model.hidden)}, {len(ids)} members)")
             merged[k][ids] = v
+        check_tensors(path, tensors, meta.get(DIGEST_KEY))
         seen += ids
     if sorted(seen) != members:
         raise ValueError(f"{directory}: shards cover members {sorted(seen)}, expected 0..{len(members) - 1}")

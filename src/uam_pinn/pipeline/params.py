@@ -338,6 +338,27 @@ class EvaluateParams(_Section):
         0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
 
 
+class ForecastParams(_Section):
+    """The ``forecast`` stage: the forecast protocol (docs/design.md) on test and OOD."""
+
+    origin_step_s: PositiveFloat = 0.5
+    history_s: Annotated[float, Field(gt=0.0, le=10.0)] = 2.0
+    horizons_s: Annotated[list[PositiveFloat], Field(min_length=1, max_length=12)] = [
+        0.5, 1.0, 2.0, 5.0, 10.0, 15.0]
+    fit_window_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    imm_rate_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 20.0
+    imm_tune_origins: Annotated[int, Field(ge=10, le=1_000_000)] = 2000
+    n_paths: Annotated[int, Field(ge=2, le=1000)] = 8
+    n_boot: Annotated[int, Field(ge=100, le=100_000)] = 1000
+
+    @model_validator(mode="after")
+    def _history_holds_fit(self) -> "ForecastParams":
+        if self.fit_window_s > self.history_s:
+            raise FieldError("fit_window_s", self.fit_window_s,
+                             f"must be at most history_s ({self.history_s:g} s)")
+        return self
+
+
 class TrackingParams(_Section):
     """MLflow tracking of the stages (where: ``MLFLOW_TRACKING_URI`` or the repo's mlflow.db)."""
 
@@ -358,6 +379,7 @@ class Params(_Section):
     train: TrainParams = TrainParams()
     baselines: BaselinesParams = BaselinesParams()
     evaluate: EvaluateParams = EvaluateParams()
+    forecast: ForecastParams = ForecastParams()
     tracking: TrackingParams = TrackingParams()
 
     @model_validator(mode="after")

@@ -200,6 +200,37 @@ CLAIMS: tuple[Claim, ...] = (
 # ---------------------------------------------------------------------------------- sections
 
 
+def _forecast(m: dict) -> list[str]:
+    """The forecast protocol's table (stage ``forecast``), test then OOD, with its claims."""
+    from uam_pinn.reporting import forecast_tables as fc
+
+    summary = m.get("forecast")
+    if not isinstance(summary, dict) or not summary.get("splits"):
+        return ["The forecast stage has not run (reports/metrics/forecast.json is missing)."]
+    chosen = summary.get("chosen_on_validation") or {}
+    imm = chosen.get("imm") or {}
+    out = ["Forecasts issued every 0.5 s of each test / OOD segment from its measured history, "
+           "scored against the noise-free truth (docs/design.md, evaluation protocol). Cells: "
+           "median 3-D position error (ft) and its 95 % paired-bootstrap interval over "
+           "segments; a diverged forecast (error > 10x constant velocity's, outside the flight "
+           "envelope, or non-finite) counts as an infinite error and as uncovered, so a median "
+           "reads 'diverged' once half the forecasts have. One training seed: no claim about a "
+           "trained model can read 'holds' yet (the rules need 3). Chosen on the validation "
+           f"split only: the kinematic baselines' Gaussian spreads per horizon and axis, the "
+           f"IMM's noise densities (q_cv {fmt(imm.get('q_cv'))}, q_ca {fmt(imm.get('q_ca'))}, "
+           f"q_ct {fmt(imm.get('q_ct'))}, grid of {imm.get('grid_points', 'n/a')} on "
+           f"{imm.get('tune_origins', 'n/a')} origins). Figure: "
+           "figures/extra_forecast_error_vs_horizon.png.", ""]
+    for split in [x for x in fc.SPLIT_ORDER if x in summary["splits"]]:
+        s = summary["splits"][split]
+        out += [f"### {split} split ({s.get('n_origins')} origins in {s.get('n_segments')} "
+                "segments)", "", fc.forecast_table(summary, split), ""]
+    if "test" in summary["splits"]:
+        out += ["### Differences of median error (test) and verdicts", "",
+                fc.claims_table(summary, "test"), ""]
+    return out
+
+
 def _dataset(m: dict) -> list[str]:
     sim, pre = m.get("simulate") or {}, m.get("preprocess") or {}
     known = [(sim, "n_segments", "training-distribution segments simulated"),
@@ -351,6 +382,7 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
     def section(title: str, body: list[str]) -> None:
         lines.extend([f"## {title}", "", *body, ""])
 
+    section("Forecasts against the truth (test and OOD)", _forecast(metrics))
     section("Data set", _dataset(metrics))
     cfg = _get(metrics, "evaluate", "config")
     section("Configuration", [_table([[k, v] for k, v in cfg.items()], ["setting", "value"])]

@@ -113,8 +113,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--output", required=True, type=Path)
     p.add_argument("--rollout", type=float, default=None, metavar="SECONDS")
     p.add_argument("--dt-s", type=float, default=None, help="sample step (default: the model's)")
+    s = sub.add_parser("serve", help="HTTP scoring server with request limits "
+                       "(uam_pinn.serving.server)")
+    s.add_argument("--model", required=True, help="model folder or MLflow URI")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=5001)
+    s.add_argument("--max-request-bytes", type=int, default=None,
+                   help="larger request bodies get HTTP 413 (default 1000000)")
+    s.add_argument("--allow-extra-columns", action="store_true",
+                   help="drop request columns other than the 12 states instead of HTTP 400")
     args = ap.parse_args(argv)
     try:
+        if args.command == "serve":
+            from uam_pinn.serving.server import DEFAULT_MAX_REQUEST_BYTES, serve
+
+            limit = args.max_request_bytes or DEFAULT_MAX_REQUEST_BYTES
+            if args.max_request_bytes is not None and args.max_request_bytes <= 0:
+                raise ValueError(f"--max-request-bytes {args.max_request_bytes}: must be a "
+                                 "positive whole number of bytes")
+            return serve(args.model, args.host, args.port, limit, args.allow_extra_columns)
         rows = predict(args.model, args.input, args.output, args.rollout, args.dt_s)
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -15,7 +15,10 @@ them when the model is called directly (``uam-pinn predict``, ``load_ensemble``)
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from uam_pinn.data.schema import STATES
+from uam_pinn.serving.tracking_uri import _sqlite_path
 
 REGISTERED_NAME = "uam-pinn-ensemble"
 CHAMPION = "champion"
@@ -51,6 +55,11 @@ def check_states(frame: Any) -> np.ndarray:
                          + (f"; unexpected {', '.join(map(str, extra))}" if extra else ""))
     if len(frame) == 0:
         raise ValueError("input has no rows")
+    for col in STATES:  # text ("1.5") or booleans in a state column: refused, not converted
+        dtype = frame[col].dtype
+        if not pd.api.types.is_numeric_dtype(dtype) or pd.api.types.is_bool_dtype(dtype):
+            raise ValueError(f"column {col} holds {dtype} values; states must be numbers "
+                             "(float or int)")
     try:
         values = frame[list(STATES)].to_numpy(dtype=np.float64)
     except (TypeError, ValueError):
@@ -117,21 +126,95 @@ def log_ensemble(run_id: str, tracking_uri: str, model_dir: Path,
     return info.model_uri
 
 
+#: Version tag: the md5 of the test split the version was scored on (the register run's
+#: ``dep_md5.<...>test.parquet`` tag, what dvc.lock records). Scores are compared only between
+#: versions with the same value.
+DATA_TAG = "test_data_md5"
+#: Seconds a promotion waits for another one holding the registry lock.
+LOCK_TIMEOUT_S = 300.0
+
+
+@contextlib.contextmanager
+def registry_lock(tracking_uri: str) -> Iterator[Path]:
+    """Hold the registry's promotion lock (a ``filelock`` next to a SQLite DB, ``<db>.registry
+    .lock``; for a tracking server, a file in the temp folder keyed by its URI, which
+    serialises the promotions of this host only). Yields the lock file's path."""
+    from filelock import FileLock, Timeout
+
+    db = _sqlite_path(tracking_uri) if tracking_uri.startswith("sqlite:///") else None
+    if db is not None:
+        lock_path = db.with_name(db.name + ".registry.lock")
+    else:
+        key = hashlib.sha256(tracking_uri.encode()).hexdigest()[:16]
+        lock_path = Path(tempfile.gettempdir()) / f"uam-pinn-registry-{key}.lock"
+    lock = FileLock(str(lock_path), timeout=LOCK_TIMEOUT_S)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise RuntimeError(f"{lock_path}: another promotion held the registry lock for "
+                           f"{LOCK_TIMEOUT_S:g} s; retry when it has finished") from None
+    try:
+        yield lock_path
+    finally:
+        lock.release()
+
+
+def run_data_digest(client, run_id: str) -> str | None:
+    """The md5 of the test split recorded on run ``run_id`` (its ``dep_md5.*test.parquet``
+    tag, written by ``stage_run``), or None when the run has none."""
+    try:
+        tags = client.get_run(run_id).data.tags
+    except Exception:  # noqa: BLE001 - no run, no digest
+        return None
+    found = sorted(v for k, v in tags.items()
+                   if k.startswith("dep_md5.") and k.endswith("test.parquet"))
+    return found[0] if len(found) == 1 else None
+
+
+def _score_of(version) -> float:
+    try:
+        return float(version.tags.get(DECIDING_METRIC, "inf"))
+    except (TypeError, ValueError):
+        return float("inf")
+
+
 def register_and_promote(model_uri: str | None, tracking_uri: str, score: float, run_id: str,
-                         digest: str | None = None) -> dict:
+                         digest: str | None = None, data_digest: str | None = None) -> dict:
     """Register ``model_uri`` as a new version, or reuse the version already registered with
     the same files (``digest``; then ``model_uri`` may be None); move the champion alias to it
     only if ``score`` (lower is better, ``DECIDING_METRIC``) beats the current champion's.
+
+    The whole read-compare-move (and the registration) runs under :func:`registry_lock`, so two
+    ``register`` processes cannot both read the old champion and the worse one move the alias
+    last. Scores are compared only on the same test data: ``data_digest`` (default: the run's
+    ``dep_md5.*test.parquet`` tag) is stored as the version's ``test_data_md5`` tag; when the
+    champion was scored on other test data, the bar is the best version scored on this
+    version's test data (none: it is promoted). Versions without the tag compare as before.
     Returns the decision."""
     import mlflow
-    from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     mlflow.set_tracking_uri(tracking_uri)
     client = MlflowClient(tracking_uri)
+    if data_digest is None:
+        data_digest = run_data_digest(client, run_id)
+    with registry_lock(tracking_uri):
+        return _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest,
+                                     data_digest)
+
+
+def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest, data_digest
+                          ) -> dict:
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
     existing = find_version(tracking_uri, digest) if digest is not None else None
     if existing is not None:
         version = str(existing)
+        recorded = client.get_model_version(REGISTERED_NAME, version).tags.get(DATA_TAG)
+        if recorded is None and data_digest is not None:  # registered before the tag existed
+            client.set_model_version_tag(REGISTERED_NAME, version, DATA_TAG, data_digest)
+        data_digest = recorded or data_digest
     else:
         if model_uri is None:
             raise ValueError("no model to register: nothing registered with these files yet")
@@ -139,14 +222,33 @@ def register_and_promote(model_uri: str | None, tracking_uri: str, score: float,
         client.set_model_version_tag(REGISTERED_NAME, version, DECIDING_METRIC, f"{score!r}")
         if digest is not None:
             client.set_model_version_tag(REGISTERED_NAME, version, DIGEST_TAG, digest)
+        if data_digest is not None:
+            client.set_model_version_tag(REGISTERED_NAME, version, DATA_TAG, data_digest)
     try:
         champ = client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION)
-        champ_score = float(champ.tags.get(DECIDING_METRIC, "inf"))
+        champ_score = _score_of(champ)
         champ_version = champ.version
+        champ_data = champ.tags.get(DATA_TAG)
     except MlflowException:
-        champ_score, champ_version = float("inf"), None
+        champ_score, champ_version, champ_data = float("inf"), None, None
+    other_data = (data_digest is not None and champ_data is not None
+                  and champ_data != data_digest)
     if champ_version == version:
         promote, reason = False, f"v{version} is the champion already"
+    elif other_data:
+        same = [v for v in client.search_model_versions(
+                    f"name = '{REGISTERED_NAME}' and tags.{DATA_TAG} = '{data_digest}'")
+                if str(v.version) != version]
+        best = min(same, key=_score_of, default=None)
+        bar = _score_of(best) if best is not None else float("inf")
+        promote = bool(np.isfinite(score) and score < bar)
+        reason = (f"champion v{champ_version} was scored on other test data "
+                  f"({DATA_TAG} {champ_data[:12]}, this version {data_digest[:12]}); "
+                  + ("no version scored on this test data yet" if best is None else
+                     f"{'beats' if promote else 'does not beat'} v{best.version}, the best on "
+                     f"this test data ({score:.6g} vs {bar:.6g}, lower is better)"))
+        if not np.isfinite(score):
+            reason += "; no finite score, not promoted"
     else:
         promote = bool(np.isfinite(score) and score < champ_score)
         reason = ("no champion yet" if champ_version is None else
@@ -159,7 +261,7 @@ def register_and_promote(model_uri: str | None, tracking_uri: str, score: float,
     decision = {"registered_version": int(version), "promoted": promote,
                 "previous_champion": None if champ_version is None else int(champ_version),
                 "score": score, "champion_score": None if champ_version is None else champ_score,
-                "metric": DECIDING_METRIC, "reason": reason}
+                "metric": DECIDING_METRIC, "reason": reason, "test_data_md5": data_digest}
     if existing is None:
         client.set_model_version_tag(REGISTERED_NAME, version, "champion_decision", reason)
     client.set_tag(run_id, "champion_decision", reason)

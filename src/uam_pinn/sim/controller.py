@@ -41,7 +41,9 @@ from uam_pinn.sim.vehicle import (
     airframe_forces_moments,
     pusher_forces_moments,
     pusher_omega_for_thrust,
+    rotor_inflow,
 )
+from uam_pinn.sim.rotor import omega_for_thrust
 
 
 class ReferenceSample(NamedTuple):
@@ -117,7 +119,7 @@ class CascadeController:
         alloc = np.stack([np.ones(len(xyz)), -xyz[:, 1], xyz[:, 0],
                           np.asarray(vehicle.rotor_spin) * vehicle.rotor_torque_ratio_ft])
         self._alloc_pinv = np.linalg.pinv(alloc)  # (8, 4)
-        self._rotor_thrust_max = vehicle.rotor_kt * vehicle.rotor_omega_max ** 2
+        self._rotor_thrust_max = vehicle.rotor_thrust_max  # static, sea level (lbf)
         inertia = np.asarray(vehicle.body.inertia)
         self._inertia = inertia
 
@@ -214,7 +216,7 @@ class CascadeController:
         rotor_avail = 1.0 - smoothstep(airspeed_kt, *g.rotor_authority_kt)
         thrust_total = clip(-f_eff[:, 2], 0.0,
                                rotor_avail * self._rotor_thrust_max * len(veh.rotor_positions))
-        pusher_omega = clip(pusher_omega_for_thrust(veh, f_eff[:, 0], air.v_air[:, 0]),
+        pusher_omega = clip(pusher_omega_for_thrust(veh, f_eff[:, 0], air.v_air[:, 0], air.rho),
                                0.0, veh.pusher_omega_max)
 
         qs = air.qbar * veh.wing_area
@@ -229,7 +231,11 @@ class CascadeController:
         demand = np.concatenate([thrust_total[:, None], m_rot], axis=1)
         thrusts = clip(rowwise_matmul(demand, self._alloc_pinv.T), 0.0,
                           (rotor_avail * self._rotor_thrust_max)[:, None])
-        rotor_omega = np.sqrt(thrusts / veh.rotor_kt)
+        # Each rotor's speed for its thrust at its own axial inflow (exact BEMT inverse), so
+        # the allocation feeds the measured inflow (climb, gusts) forward.
+        rotor_omega = np.minimum(omega_for_thrust(veh.rotor_blades, air.rho[:, None], thrusts,
+                                                  rotor_inflow(veh, state, air)),
+                                 veh.rotor_omega_max)
         return Effectors(rotor_omega, pusher_omega, surfaces)
 
 

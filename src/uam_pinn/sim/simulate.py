@@ -116,6 +116,8 @@ def trim_state(vehicle: LiftCruiseVehicle, plan: RunPlan, wind_ned: np.ndarray
     The controller absorbs the remaining error during the first seconds, which lie before any
     recorded window.
     """
+    from uam_pinn.physics.atmosphere import density  # local: only this function is edited
+    from uam_pinn.sim.rotor import omega_for_thrust
     state = np.zeros(12)
     state[0:3] = plan.pos0
     psi = plan.psi[0]
@@ -124,7 +126,10 @@ def trim_state(vehicle: LiftCruiseVehicle, plan: RunPlan, wind_ned: np.ndarray
     n_rot = len(vehicle.rotor_positions)
     if speed < 60.0 * KT_TO_FPS:
         state[3:6] = ned_to_body(plan.vel[0], 0.0, 0.0, psi)
-        omega = np.sqrt(vehicle.weight / (n_rot * vehicle.rotor_kt))
+        # Rotor speed for the weight share at the start altitude's density and climb rate
+        # (BEMT inverse; the axial inflow of a level vehicle is its climb rate less the wind's).
+        omega = float(omega_for_thrust(vehicle.rotor_blades, density(-plan.pos0[2]),
+                                       vehicle.weight / n_rot, -(plan.vel[0, 2] - wind_ned[2])))
         return state, Effectors(np.full((1, n_rot), omega), np.zeros(1), np.zeros((1, 3)))
     # Wing-borne: angle of attack from CL = W / (q S) at the air-relative speed.
     v_air = float(np.hypot(plan.vel[0, 0] - wind_ned[0], plan.vel[0, 1] - wind_ned[1]))
@@ -138,7 +143,7 @@ def trim_state(vehicle: LiftCruiseVehicle, plan: RunPlan, wind_ned: np.ndarray
     air = air_data(state[None], ned_to_body(wind_ned, 0.0, alpha, psi)[None])
     fm = airframe_forces_moments(vehicle, state[None], air, None)
     thrust = -fm[0, 0] + vehicle.weight * np.sin(alpha)
-    pusher = pusher_omega_for_thrust(vehicle, np.array([thrust]), air.v_air[:, 0])
+    pusher = pusher_omega_for_thrust(vehicle, np.array([thrust]), air.v_air[:, 0], air.rho)
     elevator = -fm[0, 4] / (air.qbar * vehicle.wing_area * vehicle.mac * vehicle.cm_de)
     surfaces = np.array([[0.0, float(elevator[0]), 0.0]])
     return state, Effectors(np.zeros((1, n_rot)), pusher, surfaces)

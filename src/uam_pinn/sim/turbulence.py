@@ -93,6 +93,18 @@ def dryden_parameters(h_ft: ArrayLike, w20_fps: ArrayLike) -> tuple[NDArray, NDA
     return sigma, length
 
 
+#: Surface roughness length of the MIL-F-8785C / MIL-HDBK-1797 wind-shear profile (ft).
+Z0_FT = 0.15
+
+
+def mean_wind_profile(h_ft: ArrayLike, w20_fps: ArrayLike) -> NDArray:
+    """Mean wind speed (ft/s) at altitude h (ft, up) implied by W20 (ft/s): the logarithmic
+    profile W20 ln(h / z0) / ln(20 / z0), z0 = 0.15 ft, with h clamped to [20, 1000] ft (the
+    low-altitude model's range; the profile is held at or below 20 ft and above 1000 ft)."""
+    h = np.clip(np.asarray(h_ft, dtype=float), 20.0, _H_LOW_FT)
+    return np.asarray(w20_fps, dtype=float) * (np.log(h / Z0_FT) / np.log(20.0 / Z0_FT))
+
+
 def _gamma_p123(x: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """Regularised lower incomplete gamma P(n, x) = 1 - exp(-x) sum_{k<n} x^k / k! for n = 1, 2, 3.
 
@@ -143,9 +155,23 @@ class DrydenFilter:
     ~0.27 (V dt / L)^2 / 12 (below 1e-6 for V = 150 ft/s, dt = 0.005 s, L = 300 ft); pass
     ``STATE_DIM`` (5) normals per step for the exact update.
 
-    Airspeed floor: the frozen-turbulence (Taylor) hypothesis maps spatial scale L to time scale
-    L / V, which is singular as V -> 0 (hover). V is replaced by max(V, v_floor_fps), which keeps
-    the correlation time finite (at most L / v_floor) and the filter well defined at hover.
+    Speed through the frozen field: the frozen-turbulence (Taylor) hypothesis maps spatial
+    scale L to time scale L / V, with V the vehicle's speed relative to the air mass that
+    carries the turbulence, i.e. relative to the MEAN wind. The simulator passes the air data
+    airspeed |v_ground - wind|, whose wind is the mean wind plus gusts and the previous step's
+    turbulence: the mean wind is therefore already in it (frozen turbulence carried by the
+    wind); the gust/turbulence part moves it by a few ft/s, which only modulates T.
+
+    Floor: V -> 0 (hover in still mean air) makes L / V singular, and the old fixed 10 ft/s
+    floor made hover turbulence nearly a steady wind (T_u = L_u / 10 ~ 80 s at 300 ft). But
+    MIL-F-8785C's low-altitude turbulence is defined by the wind speed W20 at 20 ft: a
+    turbulence level implies its own mean wind, which advects the eddies past a hovering
+    vehicle. The speed used is therefore max(V, U(h), v_floor_fps) with the MIL-HDBK-1797 /
+    MIL-F-8785C logarithmic profile U(h) = W20 ln(h / z0) / ln(20 / z0), z0 = 0.15 ft
+    (Category C terminal flight), h clamped to [20, 1000] ft, and v_floor_fps (default 1 ft/s)
+    only keeping W20 = 0 (where the output is exactly 0 anyway) well defined. For light,
+    moderate and severe turbulence at 300 ft this is 39, 77 and 116 ft/s: the hover correlation
+    times become L / U ~ 2-20 s instead of 30-85 s.
 
     Frame: the components are those of the Dryden model, defined along the vehicle's flight
     path (u along the relative wind, v right, w down). The caller applies them in body axes,
@@ -157,19 +183,22 @@ class DrydenFilter:
         v_floor_fps: Airspeed floor (ft/s).
     """
 
-    def __init__(self, n_runs: int, dt: float = 0.005, v_floor_fps: float = 10.0) -> None:
+    def __init__(self, n_runs: int, dt: float = 0.005, v_floor_fps: float = 1.0,
+                 wind_profile_floor: bool = True) -> None:
         """Create the filters with zero state (call :meth:`reset` for a stationary start).
 
         Args:
             n_runs: Number of runs (vehicles) stepped together.
             dt: Fixed step (s).
             v_floor_fps: Lower bound on the airspeed used in T = L / V (ft/s), > 0.
+            wind_profile_floor: Also floor V by the W20 log-profile wind U(h) (class doc).
         """
         if dt <= 0.0 or v_floor_fps <= 0.0:
             raise ValueError("dt and v_floor_fps must be positive")
         self.n_runs = int(n_runs)
         self.dt = float(dt)
         self.v_floor_fps = float(v_floor_fps)
+        self.wind_profile_floor = bool(wind_profile_floor)
         self._xu = np.zeros(self.n_runs)  # u: unit-variance OU state
         self._x1 = np.zeros((self.n_runs, 2))  # v, w: second (output-side) cascade state
         self._x2 = np.zeros((self.n_runs, 2))  # v, w: first (unit-variance OU) cascade state
@@ -238,6 +267,8 @@ class DrydenFilter:
         sigma, length = dryden_parameters(h, w20_fps)
         sigma = np.broadcast_to(sigma, (self.n_runs, 3))
         v = np.maximum(np.asarray(V, dtype=float), self.v_floor_fps)
+        if self.wind_profile_floor:
+            v = np.maximum(v, mean_wind_profile(h, w20_fps))
         d = self.dt * np.broadcast_to(v, (self.n_runs,))[:, None] / length  # dt / T, (n, 3)
         d = np.broadcast_to(d, (self.n_runs, 3))
         a = np.exp(-d)

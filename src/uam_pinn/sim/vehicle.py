@@ -2,8 +2,9 @@
 
 Mass properties and geometry follow GUAM's ``LpC_model_parameters.m`` (docs/design.md). The aero
 and propulsion model is a lumped component model, not GUAM's polynomial tables: eight vertical
-lift rotors (thrust k_T Omega^2, reaction torque k_Q Omega^2, in-plane H-force from edgewise
-flow), a pusher propeller whose thrust falls with advance ratio, and a wing-body with
+lift rotors (blade-element/momentum thrust and torque with the axial inflow of each rotor,
+``sim.rotor``; in-plane H-force from edgewise flow), a pusher propeller whose BEMT thrust falls
+with advance ratio, and a wing-body with
 CL = CL0 + CL_alpha alpha blended into flat-plate behaviour past stall, CD = CD0 + K CL^2, side
 force, static stability and rate damping, and three moment surfaces (aileron, elevator, rudder)
 whose effectiveness scales with dynamic pressure. That keeps forces coherent across hover,
@@ -23,8 +24,14 @@ import numpy as np
 
 from uam_pinn.physics.atmosphere import density
 from uam_pinn.physics.backend import rowwise_matmul, stack
-from uam_pinn.physics.constants import G_FTPS2
+from uam_pinn.physics.constants import G_FTPS2, RHO_SEA_LEVEL
 from uam_pinn.physics.eom import RigidBody
+from uam_pinn.sim.rotor import (
+    RotorBlades,
+    omega_for_thrust,
+    thrust_torque,
+    thrust_torque_per_density,
+)
 
 RPM_TO_RADPS = 2.0 * np.pi / 60.0
 
@@ -53,17 +60,33 @@ class LiftCruiseVehicle:
         (-6.5, -17.0, -3.0), (-6.5, -6.0, -3.0), (-6.5, 6.0, -3.0), (-6.5, 17.0, -3.0),
     )
     rotor_spin: tuple[float, ...] = (1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0, 1.0)
-    hover_trim_rpm: float = 905.0  # GUAM's hover trim: sets k_T so 8 rotors carry the weight
+    hover_trim_rpm: float = 905.0  # GUAM's hover trim: sets the blade pitch (see ``rotor_blades``)
     rotor_max_rpm: float = 1600.0
-    rotor_torque_ratio_ft: float = 0.5  # k_Q / k_T (ft)
+    # Lift-rotor blades (BEMT, ``sim.rotor``): solidity 0.15 gives a blade loading
+    # C_T / sigma = 0.116 at the hover trim (C_T = 0.0174 for W / 8 = 731 lbf at 474 ft/s tip
+    # speed), inside the usual 0.08-0.12 band; a = 5.73 /rad is 2 pi less ~9 % for 3-D/tip
+    # effects; C_d0 = 0.01 a typical section profile drag. The pitch theta_75 follows from
+    # hover at the trim rpm (~15.0 deg).
+    rotor_solidity: float = 0.15
+    rotor_lift_slope: float = 5.73
+    rotor_cd0: float = 0.01
+    # k_Q / k_T (ft) used by the controller's yaw allocation only: the BEMT torque / thrust of a
+    # lift rotor is 0.52 ft at the hover trim (``rotor_forces_moments`` uses the BEMT torque).
+    rotor_torque_ratio_ft: float = 0.5
     rotor_h_coeff: float = 2.5e-3  # in-plane H-force per rotor, lbf per (rad/s * ft/s)
     rotor_damping: float = 25.0  # roll/pitch rate damping of spinning rotors, ft*lbf*s per rad/s
     # Pusher: 9 ft propeller at the tail, thrust along +x body.
     pusher_diameter: float = 9.0
     pusher_max_rpm: float = 2000.0
-    pusher_static_thrust_max: float = 3000.0  # lbf at max rpm and zero airspeed
-    pusher_zero_thrust_ratio: float = 0.8  # V / (Omega R) at which thrust is zero
-    pusher_torque_ratio_ft: float = 0.35
+    pusher_static_thrust_max: float = 3000.0  # lbf at max rpm and zero airspeed (sets the pitch)
+    # Pusher blades (BEMT): solidity 0.06 puts theta_75 at ~31 deg so the fixed-pitch propeller
+    # still gives ~1470 lbf at max rpm and 120 kt (twice the cruise drag) and reaches zero thrust
+    # at V / (Omega R) = 2 theta_75 / 3 = 0.37 (advance ratio J = pi V / (Omega R) = 1.15);
+    # a higher solidity lowers the pitch and leaves no cruise thrust. The small-angle BEMT is
+    # a stretch at 31 deg: the trend with advance ratio, not the exact curve, is the point.
+    pusher_solidity: float = 0.06
+    pusher_lift_slope: float = 5.73
+    pusher_cd0: float = 0.01
     # Wing-body aerodynamics (coefficients per rad).
     cl0: float = 0.25
     cl_alpha: float = 4.9
@@ -89,10 +112,24 @@ class LiftCruiseVehicle:
     tau_pusher: float = 0.15
     tau_surface: float = 0.05
     body: RigidBody = field(init=False, repr=False)
+    #: Lift-rotor blades, pitch sized so that the static thrust at the hover trim rpm and
+    #: sea-level density is the weight share W / 8 (the trim also flies at 0-500 ft, where the
+    #: density is within 1.5 % of sea level; the controller absorbs the rest).
+    rotor_blades: RotorBlades = field(init=False, repr=False)
+    #: Pusher blades, pitch sized for ``pusher_static_thrust_max`` at max rpm, sea level.
+    pusher_blades: RotorBlades = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "body", RigidBody.from_principal(
             self.mass, self.ixx, self.iyy, self.izz, self.ixz, self.g))
+        object.__setattr__(self, "rotor_blades", RotorBlades.sized_for(
+            self.rotor_diameter / 2.0, self.rotor_solidity, self.rotor_lift_slope,
+            self.weight / len(self.rotor_positions), self.hover_trim_rpm * RPM_TO_RADPS,
+            RHO_SEA_LEVEL, self.rotor_cd0))
+        object.__setattr__(self, "pusher_blades", RotorBlades.sized_for(
+            self.pusher_diameter / 2.0, self.pusher_solidity, self.pusher_lift_slope,
+            self.pusher_static_thrust_max, self.pusher_max_rpm * RPM_TO_RADPS, RHO_SEA_LEVEL,
+            self.pusher_cd0))
 
     # Derived constants -------------------------------------------------------------------
     @property
@@ -102,8 +139,14 @@ class LiftCruiseVehicle:
 
     @property
     def rotor_kt(self) -> float:
-        """Lift-rotor thrust coefficient k_T (lbf per (rad/s)^2) from the hover trim rpm."""
+        """Static sea-level thrust per (rad/s)^2 of a lift rotor at the hover trim (lbf s^2):
+        W / (8 Omega_trim^2). The BEMT thrust equals k_T Omega^2 only at V_c = 0, sea level."""
         return self.weight / (len(self.rotor_positions) * (self.hover_trim_rpm * RPM_TO_RADPS) ** 2)
+
+    @property
+    def rotor_thrust_max(self) -> float:
+        """Static sea-level thrust of one lift rotor at max rpm (lbf)."""
+        return float(thrust_torque(self.rotor_blades, RHO_SEA_LEVEL, self.rotor_omega_max, 0.0)[0])
 
     @property
     def rotor_omega_max(self) -> float:
@@ -112,11 +155,6 @@ class LiftCruiseVehicle:
     @property
     def pusher_omega_max(self) -> float:
         return self.pusher_max_rpm * RPM_TO_RADPS
-
-    @property
-    def pusher_kt(self) -> float:
-        """Pusher static thrust coefficient (lbf per (rad/s)^2)."""
-        return self.pusher_static_thrust_max / self.pusher_omega_max ** 2
 
     @property
     def rotor_xyz(self) -> np.ndarray:
@@ -241,19 +279,40 @@ def airframe_forces_moments(vehicle: LiftCruiseVehicle, state: np.ndarray, air: 
     return stack([fx, fy, fz, roll, pitch, yaw])
 
 
+def rotor_inflow(vehicle: LiftCruiseVehicle, state: np.ndarray, air: AirData) -> np.ndarray:
+    """Axial climb velocity V_c (ft/s) of each lift rotor, (n, 8): minus the body-z component of
+    the rotor hub's air-relative velocity v_air + omega x r_i, i.e. -(w_a + p y_i - q x_i).
+
+    V_c > 0 when the rotor moves up (-z body) through the air (climb, down-gust), < 0 in a
+    descent or an up-gust (air arriving from below).
+    """
+    x, y = _rotor_xy(vehicle)
+    return state[:, 7:8] * x - state[:, 6:7] * y - air.v_air[:, 2:3]
+
+
+@lru_cache(maxsize=8)
+def _rotor_xy(vehicle: LiftCruiseVehicle) -> tuple[np.ndarray, np.ndarray]:
+    xyz = vehicle.rotor_xyz
+    return xyz[:, 0].copy(), xyz[:, 1].copy()
+
+
 def rotor_forces_moments(vehicle: LiftCruiseVehicle, state: np.ndarray, air: AirData,
                          rotor_omega: np.ndarray) -> np.ndarray:
     """Forces and moments (n, 6) of the eight lift rotors about the CG, body axes.
 
-    Thrust k_T Omega^2 along -z body, reaction torque about z, H-force opposing the edgewise
-    air velocity (proportional to Omega and the in-plane airspeed), and a rate damping
-    proportional to the mean rotor speed (differential inflow on a rolling/pitching vehicle).
+    Thrust T_i and reaction torque Q_i from blade-element/momentum theory with each rotor's
+    axial inflow (``rotor_inflow``, ``sim.rotor.thrust_torque``): thrust along -z body, torque
+    spin_i Q_i about z. Plus an H-force opposing the edgewise air velocity (proportional to
+    Omega and the in-plane airspeed) and a rate damping proportional to the mean rotor speed.
     """
-    # Sums over rotors as two small matmuls: thrust-weighted (total, L, M, N from thrust and
-    # torque) and speed-weighted (sum Omega, sum x Omega, sum y Omega, sum z Omega) for the
-    # H-forces, which are linear in Omega.
-    thrust_map, omega_map = _rotor_maps(vehicle)
-    t_sum = rowwise_matmul(vehicle.rotor_kt * rotor_omega ** 2, thrust_map)  # (n, 4): -Z, L, M, N
+    # Sums over rotors as two small matmuls: [T, Q]-weighted (total thrust, L, M from thrust,
+    # N from torque) and speed-weighted (sum Omega, sum x Omega, sum y Omega, sum z Omega) for
+    # the H-forces, which are linear in Omega.
+    tq_map, omega_map = _rotor_maps(vehicle)
+    thrust, torque, _ = thrust_torque_per_density(vehicle.rotor_blades, rotor_omega,
+                                                  rotor_inflow(vehicle, state, air))
+    # Density is common to a run's rotors: sum first, scale once. -Z, L, M, N:
+    t_sum = air.rho[:, None] * rowwise_matmul(np.concatenate([thrust, torque], axis=1), tq_map)
     o_sum = rowwise_matmul(rotor_omega, omega_map)  # (n, 4)
     ch = vehicle.rotor_h_coeff
     ua, va = air.v_air[:, 0], air.v_air[:, 1]
@@ -271,36 +330,36 @@ def rotor_forces_moments(vehicle: LiftCruiseVehicle, state: np.ndarray, air: Air
 def _rotor_maps(vehicle: LiftCruiseVehicle) -> tuple[np.ndarray, np.ndarray]:
     xyz = vehicle.rotor_xyz
     spin = np.asarray(vehicle.rotor_spin)
-    ones = np.ones(len(xyz))
-    thrust_map = np.stack([ones, -xyz[:, 1], xyz[:, 0], spin * vehicle.rotor_torque_ratio_ft], 1)
+    ones, zeros = np.ones(len(xyz)), np.zeros(len(xyz))
+    tq_map = np.concatenate([np.stack([ones, -xyz[:, 1], xyz[:, 0], zeros], 1),
+                             np.stack([zeros, zeros, zeros, spin], 1)])  # (16, 4)
     omega_map = np.stack([ones, xyz[:, 0], xyz[:, 1], xyz[:, 2]], 1)
-    return thrust_map, omega_map
+    return tq_map, omega_map
 
 
-def pusher_thrust(vehicle: LiftCruiseVehicle, omega: np.ndarray, u_air: np.ndarray) -> np.ndarray:
-    """Pusher thrust (lbf): k_T Omega (Omega - Omega_0(V)), zero at the zero-thrust advance ratio.
+def pusher_thrust(vehicle: LiftCruiseVehicle, omega: np.ndarray, u_air: np.ndarray,
+                  rho: np.ndarray | float = RHO_SEA_LEVEL) -> np.ndarray:
+    """Pusher thrust (lbf) along +x body: BEMT with the axial inflow V_c = u_air (ft/s, body-x
+    air-relative velocity), speed ``omega`` (rad/s), density ``rho`` (slug/ft^3).
 
-    Omega_0 = u_air / (ratio * R) is the speed at which the propeller neither pushes nor drags,
-    so thrust falls linearly with airspeed at fixed rpm and turns into windmilling drag below it.
+    At fixed rpm the thrust falls with the advance ratio u_air / (Omega R), through zero at
+    2 theta_75 / 3 (~0.37), and turns into windmilling drag beyond it.
     """
-    omega0 = np.maximum(u_air, 0.0) / (vehicle.pusher_zero_thrust_ratio * 0.5 * vehicle.pusher_diameter)
-    return vehicle.pusher_kt * omega * (omega - omega0)
+    return thrust_torque(vehicle.pusher_blades, rho, omega, u_air)[0]
 
 
 def pusher_omega_for_thrust(vehicle: LiftCruiseVehicle, thrust: np.ndarray,
-                            u_air: np.ndarray) -> np.ndarray:
-    """Inverse of ``pusher_thrust`` for thrust >= 0 (rad/s), the positive root."""
-    omega0 = np.maximum(u_air, 0.0) / (vehicle.pusher_zero_thrust_ratio * 0.5 * vehicle.pusher_diameter)
-    t = np.maximum(thrust, 0.0) / vehicle.pusher_kt
-    return 0.5 * (omega0 + np.sqrt(omega0 ** 2 + 4.0 * t))
+                            u_air: np.ndarray, rho: np.ndarray | float = RHO_SEA_LEVEL
+                            ) -> np.ndarray:
+    """Inverse of ``pusher_thrust`` for thrust >= 0 (rad/s), closed form (``sim.rotor``)."""
+    return omega_for_thrust(vehicle.pusher_blades, rho, thrust, u_air)
 
 
 def pusher_forces_moments(vehicle: LiftCruiseVehicle, air: AirData, omega: np.ndarray) -> np.ndarray:
-    """Pusher force along +x body and its reaction roll torque (n, 6)."""
-    thrust = pusher_thrust(vehicle, omega, air.v_air[:, 0])
+    """Pusher force along +x body and its reaction roll torque -Q (n, 6)."""
+    thrust, torque, _ = thrust_torque(vehicle.pusher_blades, air.rho, omega, air.v_air[:, 0])
     zeros = np.zeros_like(thrust)
-    torque = -vehicle.pusher_torque_ratio_ft * vehicle.pusher_kt * omega ** 2
-    return stack([thrust, zeros, zeros, torque, zeros, zeros])
+    return stack([thrust, zeros, zeros, -torque, zeros, zeros])
 
 
 def forces_moments(vehicle: LiftCruiseVehicle, state: np.ndarray, wind_body: np.ndarray,

@@ -29,7 +29,7 @@ is what DVC hashes there). ``dvc repro`` has just hashed the deps to decide whet
 to run the stage, so this mostly hits DVC's state cache and is quick.
 """
 
-from uam_pinn.pipeline.tracking.db import ensure_experiment
+from uam_pinn.pipeline.tracking.db import TrackingDBError, ensure_experiment
 from uam_pinn.pipeline.tracking.lineage import (
     compute_dep_md5s,
     flatten_metrics,
@@ -53,6 +53,7 @@ __all__ = [
     "EXPERIMENT_NAME",
     "NullRun",
     "StageRun",
+    "TrackingDBError",
     "TrackingUnavailable",
     "check_tracking",
     "compute_dep_md5s",

@@ -14,6 +14,7 @@ if TYPE_CHECKING:  # heavy imports only for type checkers (mlflow alone takes ~1
     from mlflow.tracking import MlflowClient
 
 
+from uam_pinn.errors import UserError
 from uam_pinn.serving.tracking_uri import (
     ARTIFACTS_DIRNAME,
     EXPERIMENT_NAME,
@@ -72,6 +73,52 @@ def _db_lock(db: Path | None) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+class TrackingDBError(UserError, RuntimeError):
+    """The tracking DB file exists but is no MLflow DB (corrupt, or a SQLite file of another
+    schema). Unlike an unreachable server this stops the stage, whatever ``tracking.required``
+    says: logging on would either fail on every call or write into someone else's DB."""
+
+
+#: Tables every MLflow tracking DB has (``alembic_version`` marks a migrated MLflow schema).
+MLFLOW_TABLES = ("alembic_version", "experiments", "runs", "metrics", "params", "tags")
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def check_db_file(db: Path) -> None:
+    """Raise :class:`TrackingDBError` (one line naming the file and the fix) when ``db`` exists
+    but is not an MLflow tracking DB. Read-only: the file is never modified. A missing or
+    empty file passes (it is created on first use)."""
+    import sqlite3
+
+    try:
+        if not db.is_file() or db.stat().st_size == 0:
+            return
+        with open(db, "rb") as fh:
+            head = fh.read(len(_SQLITE_MAGIC))
+    except OSError:
+        return  # unreadable: reported by MLflow as unreachable
+    fix = (f"move it away (mv {db} {db}.bad) so the next stage creates a fresh one, or point "
+           "MLFLOW_TRACKING_URI at the right DB")
+    if head != _SQLITE_MAGIC:
+        raise TrackingDBError(f"{db}: not an MLflow tracking DB (not a SQLite file: corrupt or "
+                              f"overwritten); {fix}")
+    try:
+        con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            tables = {r[0] for r in con.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as err:
+        raise TrackingDBError(f"{db}: not an MLflow tracking DB (SQLite cannot read it: "
+                              f"{err}); {fix}") from None
+    missing = [t for t in MLFLOW_TABLES if t not in tables]
+    if missing:
+        shown = ", ".join(sorted(tables)[:6]) or "none"
+        raise TrackingDBError(f"{db}: not an MLflow tracking DB (a SQLite file of another "
+                              f"schema: no table {', '.join(missing)}; its tables: {shown}); {fix}")
+
+
 def _create_db(db: Path) -> None:
     """Creates the SQLite DB with MLflow's schema under a temporary name, then renames it into
     place (call with the DB lock held). A process killed during the migrations (seconds, on
@@ -115,6 +162,8 @@ def ensure_experiment(
     if uri in _experiment_ids:
         return _experiment_ids[uri]
     db = _sqlite_path(uri)
+    if db is not None:
+        check_db_file(db)  # before the lock: refusing must write nothing
     with _db_lock(db):
         if db is not None and db.name != ":memory:" and not db.exists():
             _create_db(db)

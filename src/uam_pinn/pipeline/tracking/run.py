@@ -19,7 +19,7 @@ if TYPE_CHECKING:  # heavy imports only for type checkers (mlflow alone takes ~1
 
 
 from uam_pinn.errors import UserError
-from uam_pinn.pipeline.tracking.db import _client, _retry, ensure_experiment
+from uam_pinn.pipeline.tracking.db import TrackingDBError, _client, _retry, ensure_experiment
 from uam_pinn.pipeline.tracking.lineage import (
     _MAX_PARAM_VAL_LENGTH,
     _MAX_PER_BATCH,
@@ -29,7 +29,7 @@ from uam_pinn.pipeline.tracking.lineage import (
     compute_dep_md5s,
     flatten_params,
 )
-from uam_pinn.serving.tracking_uri import resolve_repo_root, tracking_uri
+from uam_pinn.serving.tracking_uri import _sqlite_path, resolve_repo_root, tracking_uri
 
 log = logging.getLogger(__name__)
 
@@ -209,13 +209,25 @@ def _parent_run(client: MlflowClient, exp_id: str, pid: str, tags: Mapping[str, 
 
 
 def check_tracking(uri: str | None = None) -> str:
-    """Experiment id at ``uri``, or :class:`TrackingUnavailable` with a one-line reason."""
+    """Experiment id at ``uri``, or :class:`TrackingUnavailable` with a one-line reason.
+
+    A local DB file that is corrupt or of another schema raises
+    :class:`~uam_pinn.pipeline.tracking.db.TrackingDBError` instead: that is bad input to fix,
+    not a server that may come back, so it is never downgraded to a warning."""
     uri = uri or tracking_uri()
     try:
         with _probe_settings():
             return ensure_experiment(uri=uri)
-    except Exception as exc:  # noqa: BLE001 - any failure means "unreachable" here
+    except TrackingDBError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any other failure means "unreachable" here
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        db = _sqlite_path(uri)
+        if db is not None and any(s in str(exc).lower() for s in
+                                  ("file is not a database", "disk image is malformed")):
+            raise TrackingDBError(f"{db}: not an MLflow tracking DB (SQLite: {first}); move it "
+                                  f"away (mv {db} {db}.bad) so the next stage creates a fresh "
+                                  "one, or point MLFLOW_TRACKING_URI at the right DB") from None
         raise TrackingUnavailable(f"MLflow tracking at {uri} is unreachable ({first})") from None
 
 
