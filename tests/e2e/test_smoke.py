@@ -178,9 +178,10 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
         assert row["lr"] == pytest.approx(CONFIGS[name]["train.lr"])
         assert np.isfinite(row["ITL"]) and np.isfinite(row["FTL"]), row
         assert row["test_mse_n"] is not None and row["physics_free_test_mse_n"] is not None
-    # lr 1e-5 barely moves the loss in 2 epochs; lr 0.005 moves it further
-    assert abs(rows["t1-initial"]["ITL"] - rows["t1-initial"]["FTL"]) < abs(
-        rows["t1-optimal"]["ITL"] - rows["t1-optimal"]["FTL"])
+    # the paper's row carries the paper's ITL/FTL beside ours; the extra row Table 2's loss
+    assert rows["t1-initial"]["row"] == "paper" and rows["t1-optimal"]["row"] == "extra"
+    assert (rows["t1-initial"]["paper_ITL"], rows["t1-initial"]["paper_FTL"]) == (188.73, 7.29)
+    assert rows["t1-optimal"]["paper_FTL"] == 1.4851
     for fig in ("fig08a_initial.png", "fig08b_optimised.png"):
         assert (root / "reports" / "figures" / fig).stat().st_size > 0
     assert "t1-optimal" in (root / "reports" / "tables" / "table1.md").read_text()

@@ -233,8 +233,8 @@ def test_table3_rows_in_model_order_with_formatted_numbers() -> None:
     assert [r[0] for r in rows] == ["PINN ensemble", "standard NN", "GMR", "persistence",
                                     "constant velocity"]
     assert rows[0][1] == "0.001234" and rows[0][2] == f"{math.sqrt(0.001234):.4g}"
-    assert rows[1][6] == "n/a"
-    assert rows[0][7] == "20"
+    assert rows[1][7] == "n/a"  # column 4 is the secondary score against the measured states
+    assert rows[0][8] == "20"
 
 
 def test_uncertainty_and_rollout_tables() -> None:
@@ -260,15 +260,20 @@ def test_claims_table_follows_the_numbers() -> None:
     assert len(rows) == len(report.CLAIMS)
 
 
-def test_paper_values_only_table2_and_table3_not_available() -> None:
+def test_paper_values_quoted_beside_ours() -> None:
+    """Tables 1-3 carry the paper's published numbers (quoted from its text) in their paper
+    column, and say why the scales differ."""
     text = report.render(make_metrics())
     assert "1.4851" in _section(text, "Table 2")
     assert "not comparable" in _section(text, "Table 2")
-    for title in ("Table 3 (test split)", "Table 3 (out-of-distribution split)", "Table 1"):
-        sec = _section(text, title)
-        assert report.NOT_AVAILABLE in sec
-        assert all(r[-1] == "not available" for r in _table_rows(sec)), title
-    assert set(report.PAPER) == {"table2"}
+    rows = {r[0]: r for r in _table_rows(_section(text, "Table 3 (test split)"))}
+    assert rows["PINN ensemble"][-1] == "0.0005/0.0216/0.0153"
+    assert rows["standard NN"][-1] == "0.033/0.1816/0.1536"
+    assert rows["GMR"][-1] == "0.1525/0.3905/0.3282"
+    assert rows["persistence"][-1] == "not in the paper"
+    assert "scales differ" in _section(text, "Table 3 (test split)")
+    assert set(report.PAPER) == {"table1", "table2", "table3"}
+    assert report.PAPER["table1"]["t1-initial"] == (188.73, 7.29)
 
 
 def test_missing_optional_inputs_do_not_crash() -> None:

@@ -22,11 +22,22 @@ from tabulate import tabulate
 
 from uam_pinn import io
 
-#: The paper's values known to this project (Table 2, optimal configuration) and nothing else.
+#: The paper's values (its Tables 1-3, quoted from the paper's text) and nothing else.
 PAPER: dict[str, Any] = {
+    "table1": {"t1-initial": (188.73, 7.29), "t1-paper-2": (97.72, 1.98),
+               "t1-paper-3": (189.38, 9.21), "t1-paper-4": (175.01, 4.02)},
     "table2": {"optimizer": "Adam", "lr": 0.005, "epochs": 100, "n_segments": 1000,
                "members": 50, "final_total_loss": 1.4851},
+    "table3": {"gmr": {"mse_n": 0.1525, "rmse_n": 0.3905, "mae_n": 0.3282},
+               "standard_nn": {"mse_n": 0.0330, "rmse_n": 0.1816, "mae_n": 0.1536},
+               "pinn": {"mse_n": 0.0005, "rmse_n": 0.0216, "mae_n": 0.0153}},
 }
+#: Why our one-step errors sit orders of magnitude below the paper's (Table 3).
+TABLE3_SCALE = ("The paper's values are on its own normalisation of GUAM data, with models "
+                "predicting the absolute next state; ours are 5 ms increments of our simulator's "
+                "data, min-max normalised over the training split, scored against the truth, so "
+                "every model sits near the sensor-noise floor and the scales differ by orders of "
+                "magnitude: compare the ranking, not the values.")
 NOT_AVAILABLE = "paper value not available to this project"
 MODELS = ("pinn", "physics_free", "standard_nn", "gmr", "persistence", "constant_velocity")
 LABELS = {"pinn": "PINN ensemble", "physics_free": "physics-free ensemble",
@@ -270,12 +281,29 @@ def _table1(m: dict) -> list[str]:
     rows = _get(m, "table1", "rows")
     if not rows:
         return [TABLE1_HINT + "."]
-    out = [[r.get("name"), r.get("n_segments"), r.get("epochs"), r.get("lr"), r.get("members"),
-            r.get("lambda"), r.get("ITL"), r.get("FTL"), r.get("test_mse_n"),
-            r.get("physics_free_test_mse_n"), "not available"] for r in rows if isinstance(r, dict)]
-    heads = ["config", "segments", "epochs", "lr", "members", "lambda", "ITL", "FTL",
-             "PINN test mse_n", "physics-free test mse_n", "paper ITL/FTL"]
-    return [_table(out, heads), "", f"Paper column: {NOT_AVAILABLE}."]
+    def paper(name: Any) -> str:
+        itl_ftl = PAPER["table1"].get(name)
+        if itl_ftl:
+            return f"{itl_ftl[0]} / {itl_ftl[1]}"
+        return "FTL 1.4851 (Table 2)" if name == "t1-optimal" else "extra row"
+
+    out = [[r.get("name"), r.get("n_segments"), r.get("epochs"), r.get("lr"), r.get("nodes"),
+            r.get("members"), r.get("lambda"), r.get("ITL"), r.get("FTL"), r.get("test_mse_n"),
+            r.get("physics_free_test_mse_n"), paper(r.get("name"))]
+           for r in rows if isinstance(r, dict)]
+    heads = ["config", "segments", "epochs", "lr", "nodes", "members", "lambda", "ITL", "FTL",
+             "PINN test mse_n", "physics-free test mse_n", "paper ITL / FTL"]
+    stale = [r.get("name") for r in rows if isinstance(r, dict)
+             and r.get("name") not in PAPER["table1"] and r.get("name") != "t1-optimal"
+             and r.get("row") is None]
+    note = ("The scales differ (our loss: Gaussian NLL of normalised increments plus the scaled "
+            "EoM residual; the paper's: an MSE-based total on its normalisation): compare how far "
+            "each configuration falls from ITL to FTL.")
+    if stale:
+        note += (f" Rows {', '.join(map(str, stale))} come from an earlier set of configurations "
+                 "(not the paper's published rows); rerun `python -m uam_pinn.reporting.table1 "
+                 "run` for the published rows.")
+    return [_table(out, heads), "", note]
 
 
 def _table2(m: dict) -> list[str]:
@@ -312,16 +340,21 @@ def _table3(split: dict) -> list[str]:
     for x in _present(split):
         d = split["models"][x]
         pt, ph = d.get("point") or {}, d.get("physics") or {}
+        pm = d.get("point_measured") or {}
+        paper = PAPER["table3"].get(x)
         rows.append([LABELS[x], pt.get("mse_n"), pt.get("rmse_n"), pt.get("mae_n"),
-                     pt.get("position_error_ft_mean"), ph.get("rms_trans"), ph.get("rms_rot"),
-                     d.get("predict_us_per_sample"), "not available"])
-    heads = ["model", "MSE (n)", "RMSE (n)", "MAE (n)", "position error ft (mean)",
-             "physics residual RMS trans", "physics residual RMS rot", "predict us/sample", "paper"]
+                     pm.get("mse_n"), pt.get("position_error_ft_mean"), ph.get("rms_trans"),
+                     ph.get("rms_rot"), d.get("predict_us_per_sample"),
+                     "/".join(str(paper[k]) for k in ("mse_n", "rmse_n", "mae_n"))
+                     if paper else "not in the paper"])
+    heads = ["model", "MSE (n) vs truth", "RMSE (n)", "MAE (n)", "MSE (n) vs measured",
+             "position error ft (mean)", "physics residual RMS trans", "physics residual RMS rot",
+             "predict us/sample", "paper MSE/RMSE/MAE"]
     truth = split.get("truth_physics") or {}
     return [_table(rows, heads), "",
             f"Pairs: {fmt(split.get('n_pairs'))}, segments: {fmt(split.get('n_segments'))}. "
             f"Physics residual RMS of the recorded data itself: trans {fmt(truth.get('rms_trans'))}, "
-            f"rot {fmt(truth.get('rms_rot'))}. Paper column: {NOT_AVAILABLE}."]
+            f"rot {fmt(truth.get('rms_rot'))}. {TABLE3_SCALE}"]
 
 
 def _uncertainty(split: dict) -> list[str]:

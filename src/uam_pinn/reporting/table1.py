@@ -4,15 +4,17 @@
     python -m uam_pinn.reporting.table1 collect           # write reports/tables/table1.{md,csv,json}
                                                 # and reports/figures/fig08{a,b}_*.png
 
-The paper's Table 1 compares configurations by dataset size, epochs, learning rate, nodes and
-number of models, with the initial and final total loss (ITL, FTL). Its exact rows are not
-available to this project, so ``CONFIGS`` spans the two dataset sizes the paper names (50 and
-1000 segments) and the two learning rates it gives (1e-5 in the text, 0.005 in Table 2), with
-the paper's 100 epochs, 128 nodes and 50 models. Each configuration is a ``dvc exp run --queue``
+The paper's Table 1 lists four initial runs by dataset size, epochs, learning rate, nodes and
+number of models, with the initial and final total loss (ITL, FTL). ``CONFIGS`` runs those four
+rows as published (``PAPER_TABLE1``) and, as extras, Table 2's optimal configuration and the
+learning rate the paper's text names (1e-5). Each configuration is a ``dvc exp run --queue``
 with ``-S`` overrides of params.yaml, so the whole pipeline (including the physics-free
 ensemble and the evaluation) runs per configuration and ``dvc exp show`` / the MLflow UI line
 the runs up. ``collect`` reads ``dvc exp show --json`` and the loss curves committed in each
-experiment (``git show <rev>:reports/plots/pinn_loss.csv``).
+experiment (``git show <rev>:reports/plots/pinn_loss.csv``). The paper's ITL/FTL are printed
+beside ours; the scales differ (our loss is a Gaussian NLL on normalised increments plus the
+scaled EoM residual, the paper's an MSE-based total on its own normalisation), so compare the
+drop from ITL to FTL, not the values.
 """
 
 from __future__ import annotations
@@ -30,16 +32,24 @@ import pandas as pd
 
 from uam_pinn import io
 
-#: name -> params.yaml overrides. "initial" is the paper text's setting, "optimal" Table 2's.
+def _row(n_segments: int, epochs: int, lr: float, nodes: int, members: int) -> dict[str, Any]:
+    return {"train.n_segments": n_segments, "train.epochs": epochs, "train.lr": lr,
+            "model.hidden": [nodes, nodes], "ensemble.members": members}
+
+
+#: The paper's Table 1 as published: name -> (dataset size, epochs, LR, nodes, models, ITL, FTL).
+PAPER_TABLE1: dict[str, tuple] = {
+    "t1-initial": (50, 50, 0.001, 64, 5, 188.73, 7.29),
+    "t1-paper-2": (50, 50, 0.005, 64, 5, 97.72, 1.98),
+    "t1-paper-3": (1000, 50, 0.001, 64, 10, 189.38, 9.21),
+    "t1-paper-4": (1000, 50, 0.001, 128, 50, 175.01, 4.02),
+}
+#: name -> params.yaml overrides: the paper's four rows, then the extras (Table 2's optimal
+#: configuration, whose total loss the paper gives as 1.4851, and the text's lr 1e-5).
 CONFIGS: dict[str, dict[str, Any]] = {
-    "t1-initial": {"train.n_segments": 50, "train.epochs": 100, "train.lr": 1e-5,
-                   "model.hidden": [128, 128], "ensemble.members": 50},
-    "t1-small-data": {"train.n_segments": 50, "train.epochs": 100, "train.lr": 0.005,
-                      "model.hidden": [128, 128], "ensemble.members": 50},
-    "t1-low-lr": {"train.n_segments": 1000, "train.epochs": 100, "train.lr": 1e-5,
-                  "model.hidden": [128, 128], "ensemble.members": 50},
-    "t1-optimal": {"train.n_segments": 1000, "train.epochs": 100, "train.lr": 0.005,
-                   "model.hidden": [128, 128], "ensemble.members": 50},
+    **{name: _row(*row[:5]) for name, row in PAPER_TABLE1.items()},
+    "t1-optimal": _row(1000, 100, 0.005, 128, 50),
+    "t1-text-lr": _row(1000, 100, 1e-5, 128, 50),
 }
 INITIAL, OPTIMAL = "t1-initial", "t1-optimal"
 
@@ -143,12 +153,20 @@ def write(root: Path, rows: list[dict], revs: dict[str, str], reports: Path) -> 
     """table1.{md,csv,json} and Fig. 8a (initial) / 8b (optimal) loss curves."""
     from uam_pinn.reporting.figures import fig08_loss
 
+    for row in rows:
+        paper = PAPER_TABLE1.get(row["name"])
+        row["row"] = "paper" if paper else "extra"
+        row["paper_ITL"] = paper[5] if paper else None
+        row["paper_FTL"] = paper[6] if paper else (1.4851 if row["name"] == OPTIMAL else None)
     frame = pd.DataFrame(rows)
     io.write_text(reports / "tables" / "table1.csv", frame.to_csv(index=False))
-    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.reporting.table1 run`). "
-            "ITL: member-mean total loss before training; FTL: after the last epoch. The paper's "
-            "values are not available to this project; the losses would differ anyway (data, "
-            "normalisation, delta target, NLL).")
+    note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.reporting.table1 run`): "
+            "the paper's four rows as published (`row` = paper) and extras. ITL: member-mean "
+            "total loss before training; FTL: after the last epoch; paper_ITL / paper_FTL are "
+            "the paper's (Table 1; Table 2's total loss for t1-optimal). The scales differ: our "
+            "loss is a Gaussian NLL of normalised increments plus the scaled EoM residual, the "
+            "paper's an MSE-based total on its own normalisation, so compare how far each "
+            "configuration falls, not the values.")
     io.write_text(reports / "tables" / "table1.md",
                   f"{note}\n\n{frame.to_markdown(index=False, floatfmt='.4g')}\n")
     io.write_json(reports / "tables" / "table1.json", {"rows": rows})
