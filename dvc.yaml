@@ -47,9 +47,19 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
-    params:
+    params:  # what changes the bytes: never workers, executor, Ray or chunking settings
       - base
-      - simulate
+      - simulate.n_segments
+      - simulate.n_ood_segments
+      - simulate.run_duration_s
+      - simulate.segment_duration_s
+      - simulate.regime_fractions
+      - simulate.turbulence_fractions
+      - simulate.reference_fractions
+      - simulate.wind
+      - simulate.ood
+      - simulate.sensor_noise
+      - simulate.glitches
     outs:
       - data/raw/segments.parquet
       - data/raw/ood.parquet
@@ -82,7 +92,10 @@ stages:
       - data/raw/ood.parquet
     params:
       - base
-      - preprocess
+      - preprocess.filter
+      - preprocess.derivative
+      - preprocess.train_fraction
+      - preprocess.validation_fraction
     outs:
       - data/processed/train.parquet
       - data/processed/val.parquet
@@ -128,7 +141,9 @@ stages:
       - base
       - model
       - physics
-      - ensemble
+      - ensemble.members
+      - ensemble.shards
+      - ensemble.bootstrap
       - train
     outs:
       - models/pinn
@@ -165,7 +180,9 @@ stages:
       - base
       - model
       - physics
-      - ensemble
+      - ensemble.members
+      - ensemble.shards
+      - ensemble.bootstrap
       - train
       - baselines
     outs:

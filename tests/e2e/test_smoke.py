@@ -19,7 +19,7 @@ import yaml
 
 # The copy-and-repro machinery and the session-scoped ``smoke`` fixture (with its snapshot) live
 # in pipeline.py, shared with test_reliability.py; the fixture reaches this module via conftest.py.
-from pipeline import _entries, _ok, _run, _runs, wait_until_up
+from pipeline import _entries, _ok, _run, _runs, dvc_status, md5_file, wait_until_up
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
 
@@ -82,6 +82,28 @@ def test_second_repro_is_a_no_op_and_status_clean(smoke: dict[str, Any]) -> None
     assert "tracking: runs restored from committed outputs: none" in again, again
     status = _ok(_run(["dvc", "status", "--json"], root, env))
     assert json.loads(status) == {"sync_tracking": ["always changed"]}, status
+
+
+def test_switching_executors_or_workers_reruns_nothing(smoke: dict[str, Any]) -> None:
+    """Execution settings (executor, workers, Ray, chunking) change no bytes, so dvc.yaml
+    lists none of them: after switching them DVC sees every stage up to date; a real
+    parameter (the seed) marks stages changed (the check can fail)."""
+    _ok(smoke["repro"])
+    root, env = smoke["root"], smoke["env"]
+    path = root / "params.yaml"
+    original = path.read_text()
+    try:
+        p = yaml.safe_load(original)
+        p["ensemble"].update({"executor": "ray", "workers": 2, "ray_cpus_per_shard": 2.0})
+        p["simulate"].update({"executor": "ray", "workers": 1, "chunk_size": 1})
+        p["preprocess"]["chunk_segments"] = 1
+        path.write_text(yaml.safe_dump(p, sort_keys=False))
+        assert dvc_status(root, env) == {}
+        p["base"]["seed"] = p["base"]["seed"] + 1
+        path.write_text(yaml.safe_dump(p, sort_keys=False))
+        assert "simulate" in dvc_status(root, env)
+    finally:
+        path.write_text(original)
 
 
 def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) -> None:
@@ -268,3 +290,28 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
+
+
+def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(smoke: dict[str, Any],
+                                                             tmp_path: Path) -> None:
+    """The README's sharing commands: a directory remote, `dvc push` of the smoke pipeline's
+    outputs, a fresh `git clone` and `dvc pull` there, after which `dvc status` is clean
+    without recomputing anything (no stage runs: the lock's outputs are in place)."""
+    _ok(smoke["repro"])
+    root, env = smoke["root"], smoke["env"]
+    store = tmp_path / "dvc-store"
+    git = ["git", "-c", "commit.gpgsign=false"]
+    _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], root, env))
+    _ok(_run(git + ["checkout", "-q", "-b", "shared-results"], root, env))
+    _ok(_run(git + ["add", "dvc.lock", ".dvc/config"], root, env))
+    _ok(_run(git + ["commit", "-q", "-m", "results"], root, env))
+    _ok(_run(["dvc", "push"], root, env))
+    assert any(store.rglob("*")), "nothing pushed"
+    clone = tmp_path / "clone"
+    _ok(_run(["git", "clone", "-q", str(root), str(clone)], tmp_path, env))
+    assert not (clone / "data" / "processed" / "train.parquet").exists()
+    _ok(_run(["dvc", "pull"], clone, env))
+    assert (clone / "data" / "processed" / "train.parquet").is_file()
+    assert dvc_status(clone, env) == {}
+    assert md5_file(clone / "data" / "raw" / "segments.parquet") == md5_file(
+        root / "data" / "raw" / "segments.parquet")

@@ -244,6 +244,31 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
     assert used <= listed, f"{stage_name}: reads {sorted(used - listed)} not in dvc.yaml params"
 
 
+#: Settings that decide where and how fast a stage runs, never its bytes: no stage lists them,
+#: so switching them re-runs nothing (tests/e2e/test_smoke.py shows it with dvc status).
+EXECUTION_ONLY = {"simulate.workers", "simulate.executor", "simulate.ray_address",
+                  "simulate.ray_cpus_per_chunk", "simulate.chunk_size",
+                  "preprocess.chunk_segments", "ensemble.workers", "ensemble.executor",
+                  "ensemble.ray_address", "ensemble.ray_cpus_per_shard",
+                  "ensemble.ray_gpus_per_shard"}
+
+
+def test_every_param_is_a_stage_dep_unless_execution_only(repo_root: Path) -> None:
+    """Each key of params.yaml (a section, or a key of a listed section) is covered by some
+    stage's ``params``, except the execution-only keys, which no stage may list: a new key that
+    changes outputs must be added to dvc.yaml, or changing it would re-run nothing."""
+    raw = yaml.safe_load((repo_root / "params.yaml").read_text())
+    listed = {(e if isinstance(e, str) else next(iter(e)))
+              for st in _dvc_stages().values() for e in st.get("params", [])}
+    assert not listed & EXECUTION_ONLY, sorted(listed & EXECUTION_ONLY)
+    for section, body in raw.items():
+        if section == "tracking" or section in listed:
+            continue
+        for key in body:
+            full = f"{section}.{key}"
+            assert full in listed or full in EXECUTION_ONLY, f"{full}: no stage depends on it"
+
+
 # --------------------------------------------------------------------------- imports vs deps
 def _module_file(name: str) -> Path | None:
     parts = name.split(".")
