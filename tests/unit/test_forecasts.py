@@ -1,0 +1,122 @@
+"""The forecast protocol on a split (uam_pinn.evaluation.forecasts): origins, truth at the
+horizons, recursive rollouts with sampled aleatoric noise, scoring."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uam_pinn.data.schema import STATE_DOTS, STATES
+from uam_pinn.evaluation import forecasts as fcs
+from uam_pinn.evaluation.protocol import ProtocolConfig
+from uam_pinn.models.predictor import Prediction, Predictor
+
+DT = 0.005
+CFG = ProtocolConfig(origin_step_s=0.5, history_s=1.0, horizons_s=(0.5, 1.0, 3.0), dt_s=DT)
+
+
+def _frame(n_seg: int = 2, n: int = 801, u: float = 100.0) -> pd.DataFrame:
+    """Straight level flight north at ``u`` ft/s; measured = truth + 1 ft in z (told apart)."""
+    rows = []
+    for sid in range(n_seg):
+        t = np.arange(n) * DT
+        d = {"segment_id": np.full(n, sid), "t": t, "regime": ["cruise"] * n}
+        true = np.zeros((n, 12))
+        true[:, 0] = 1000.0 * sid + u * t
+        true[:, 2] = -500.0
+        true[:, 3] = u
+        for j, s in enumerate(STATES):
+            d[f"{s}_true"] = true[:, j]
+            d[s] = true[:, j] + (1.0 if s == "z" else 0.0)
+        for s in STATE_DOTS:
+            d[s] = np.zeros(n)
+        d["u_dot"] = np.full(n, 2.0 + sid)
+        rows.append(pd.DataFrame(d))
+    return pd.concat(rows, ignore_index=True)
+
+
+class _Drift(Predictor):
+    """x advances by u * dt per 5 ms step; optional aleatoric variance on x per step."""
+
+    name = "drift"
+    horizon_steps = 1
+
+    def __init__(self, var_x: float | None = None) -> None:
+        self.var_x = var_x
+
+    def predict(self, states: np.ndarray) -> Prediction:
+        mean = np.array(states, dtype=np.float64)
+        mean[:, 0] += mean[:, 3] * DT
+        if self.var_x is None:
+            return Prediction(mean)
+        var = np.zeros_like(mean)
+        var[:, 0] = self.var_x
+        return Prediction(mean, aleatoric_var=var)
+
+
+def test_origin_set_origins_history_and_truth() -> None:
+    o = fcs.origin_set(_frame(), CFG)
+    # origins every 100 samples from sample 200 (1 s of history) while 0.5 s still fits
+    per_seg = np.arange(200, 801 - 100, 100)
+    assert len(o) == 2 * len(per_seg)
+    np.testing.assert_array_equal(o.origin_index[: len(per_seg)], per_seg)
+    assert o.history.shape == (len(o), 201, 12)
+    # the history ends at the origin and holds measured states (z offset of 1 ft)
+    np.testing.assert_allclose(o.history[:, -1, 2], -499.0)
+    np.testing.assert_allclose(o.history[0, -1, 0], 100.0 * 200 * DT)
+    # truth at each horizon; NaN where the segment ends first (3 s from an origin past 1 s)
+    h3 = o.truth[:, 2, 0]
+    assert np.isnan(h3[o.origin_index > 800 - 600]).all()
+    assert np.isfinite(h3[o.origin_index <= 800 - 600]).all()
+    np.testing.assert_allclose(o.truth[0, 1, 0], 100.0 * (200 + 200) * DT)
+    np.testing.assert_allclose(o.truth_vel_ned[0, 0], [100.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(o.accel, np.where(o.segment_ids == 0, 2.0, 3.0))
+
+
+def test_deterministic_rollout_is_exact_and_has_no_band() -> None:
+    o = fcs.origin_set(_frame(), CFG)
+    fc = fcs.model_forecast(_Drift(), o, CFG, np.random.default_rng(0), n_paths=4,
+                            progress=False)
+    assert fc.pos_var is None
+    ok = np.isfinite(o.truth[..., 0])
+    # measured start (z + 1 ft), exact drift in x: the error is the 1 ft measurement offset
+    err = np.linalg.norm(fc.pos_mean - o.truth[..., :3], axis=-1)
+    np.testing.assert_allclose(err[ok], 1.0, atol=1e-6)
+    assert np.isnan(fc.pos_mean[~ok]).all()
+
+
+def test_sampled_aleatoric_variance_accumulates_as_a_random_walk() -> None:
+    """A per-step variance s2 sampled along k steps gives a band of variance k s2."""
+    o = fcs.origin_set(_frame(n_seg=1), CFG)
+    s2 = 0.01
+    fc = fcs.model_forecast(_Drift(var_x=s2), o, CFG, np.random.default_rng(1), n_paths=400,
+                            progress=False)
+    ok = np.isfinite(o.truth[..., 0])
+    for h, steps in enumerate((100, 200, 600)):
+        v = fc.pos_var[ok[:, h], h, 0]
+        assert np.median(v) == pytest.approx(steps * s2, rel=0.2), steps
+        np.testing.assert_allclose(fc.pos_var[ok[:, h], h, 1], 0.0, atol=1e-12)
+
+
+def test_forecast_split_scores_every_baseline_and_model() -> None:
+    df = _frame(n_seg=3)
+    settings = fcs.ForecastSettings(protocol=CFG, fit_window_s=0.5, imm_tune_origins=10,
+                                    n_boot=100)
+    val = fcs.origin_set(df, CFG)
+    spreads, imm_cfg, chosen = fcs.fit_on_validation(val, settings)
+    assert chosen["imm"]["grid_points"] == 27
+    env = fcs.envelope_from(df)
+    assert env.max_speed_fps == pytest.approx(200.0)
+    res, forecasts = fcs.forecast_split(val, {"drift": _Drift()}, spreads, imm_cfg, env,
+                                        settings, "test")
+    assert set(res.scores) == {"constant_velocity", "constant_acceleration", "constant_turn",
+                               "imm", "drift"}
+    cv = res.scores["constant_velocity"]
+    # a straight line: constant velocity is near exact (the 1 ft z offset aside) and nothing
+    # diverges
+    assert cv.horizons[0].pos_err_median_ft == pytest.approx(1.0, abs=0.05)
+    assert all(h.n_diverged == 0 for sc in res.scores.values() for h in sc.horizons)
+    iv = fcs.interval_vs(res, "drift", "constant_velocity", 1, settings)
+    assert np.isfinite(iv.estimate) and iv.lo <= iv.estimate <= iv.hi
+    assert fcs.best_naive(res, 1) in fcs.KINEMATIC
