@@ -20,7 +20,7 @@ plots:
       x: horizon_s
       y:
         reports/plots/forecast_error_vs_horizon.csv: [constant_velocity, constant_acceleration,
-          constant_turn, imm, pinn, physics_free, standard_nn, gmr, persistence]
+          constant_turn, imm, forecaster, pinn, physics_free, standard_nn, gmr, persistence]
       title: Forecast protocol, test split - median 3-D position error vs the truth (ft) by horizon (s)
   - error_vs_horizon:
       template: simple
@@ -56,6 +56,7 @@ stages:
       - simulate.regime_fractions
       - simulate.turbulence_fractions
       - simulate.reference_fractions
+      - simulate.takeoff_landing_fraction
       - simulate.wind
       - simulate.ood
       - simulate.sensor_noise
@@ -72,6 +73,12 @@ stages:
       - reports/tables/extra_dataset_ood.md:
           cache: false
       - reports/tables/extra_dataset_ood.csv:
+          cache: false
+      - reports/tables/extra_turbulence_response.md:
+          cache: false
+      - reports/tables/extra_turbulence_response.csv:
+          cache: false
+      - reports/figures/extra_turbulence_response.png:
           cache: false
     metrics:
       - reports/metrics/simulate.json:
@@ -195,6 +202,38 @@ stages:
           cache: false
       - reports/plots/standard_nn_loss.csv:
           cache: false
+  train_forecaster:
+    cmd: python stages/train_forecaster.py --params params.yaml --data-dir data/processed --out-dir models/forecaster --reports-dir reports
+    deps:
+      - stages/train_forecaster.py
+      - src/uam_pinn/training
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - data/processed/train.parquet
+      - data/processed/val.parquet
+    params:
+      - base
+      - forecaster
+    outs:
+      - models/forecaster
+    metrics:
+      - reports/metrics/train_forecaster.json:
+          cache: false
+    plots:
+      - reports/plots/forecaster_loss.csv:
+          cache: false
   evaluate:
     cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
     deps:
@@ -313,6 +352,7 @@ stages:
       - data/processed/scaler.json
       - models/pinn
       - models/baselines
+      - models/forecaster
     params:
       - base
       - forecast
@@ -330,6 +370,78 @@ stages:
       - reports/plots/forecast_error_vs_horizon.csv:
           cache: false
       - reports/plots/forecast_error_vs_horizon_ood.csv:
+          cache: false
+  encounters:
+    cmd: python stages/encounters.py --params params.yaml --out-dir data/encounters --metrics reports/metrics/encounters.json
+    deps:
+      - stages/encounters.py
+      - src/uam_pinn/sim
+      - src/uam_pinn/physics
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/errors.py
+    params:
+      - base
+      - encounters.n_pairs
+      - encounters.n_val_pairs
+      - encounters.horizon_s
+      - encounters.history_s
+      - encounters.lead_in_s
+      - encounters.future_step_s
+      - encounters.miss_h_ft
+      - encounters.miss_v_ft
+      - encounters.miss_exponent
+      - encounters.cpa_time_s
+      - encounters.wind_speed_kt
+      - encounters.manoeuvre_fraction
+      - encounters.regime_fractions
+      - encounters.turbulence_fractions
+      - encounters.separation
+    outs:
+      - data/encounters
+    metrics:
+      - reports/metrics/encounters.json:
+          cache: false
+  conflict:
+    cmd: python stages/conflict.py --params params.yaml --encounters-dir data/encounters --models-dir models --out-dir reports
+    deps:
+      - stages/conflict.py
+      - data/encounters
+      - models/pinn
+      - src/uam_pinn/conflict
+      - src/uam_pinn/evaluation
+      - src/uam_pinn/models
+      - src/uam_pinn/sim
+      - src/uam_pinn/physics
+      - src/uam_pinn/data
+      - src/uam_pinn/reporting/conflict.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/errors.py
+    params:
+      - base
+      - encounters.horizon_s
+      - encounters.history_s
+      - encounters.separation
+      - conflict
+    outs:
+      - reports/tables/conflict.md:
+          cache: false
+      - reports/tables/conflict.csv:
+          cache: false
+      - reports/figures/extra_conflict_reliability.png:
+          cache: false
+    metrics:
+      - reports/metrics/conflict.json:
           cache: false
   register:
     cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --out reports/metrics/register.json
@@ -362,6 +474,7 @@ stages:
       - stages/report.py
       - src/uam_pinn/reporting/report.py
       - src/uam_pinn/reporting/forecast_tables.py
+      - src/uam_pinn/reporting/conflict.py
       - src/uam_pinn/reporting/forecast_tables.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
@@ -372,6 +485,8 @@ stages:
       - reports/metrics/train_baselines.json
       - reports/metrics/evaluate.json
       - reports/metrics/forecast.json
+      - reports/metrics/conflict.json
+      - reports/metrics/encounters.json
       - reports/tables/table1.json
     outs:
       - reports/REPORT.md:

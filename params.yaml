@@ -12,6 +12,7 @@ simulate:
   regime_fractions: {hover: 0.34, transition: 0.33, cruise: 0.33}
   turbulence_fractions: {none: 0.25, light: 0.25, moderate: 0.25, severe: 0.25}
   reference_fractions: {ramp: 0.34, sinusoid: 0.33, bezier: 0.33}
+  takeoff_landing_fraction: 0.3   # hover runs whose window lifts off from or lands on the ground (z = 0)
   wind:
     mean_speed_kt: [0.0, 15.0]      # mean wind speed range (direction uniform)
     gusts_max: 2                    # 0..gusts_max discrete 1-cosine gusts per run
@@ -103,6 +104,30 @@ evaluate:
   rollout_horizons_s: [0.1, 1.0, 5.0, 10.0, 20.0]
   coverage_levels: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
 
+forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1 s step, multi-step NLL on the truth
+  history_s: 1.0            # measured history it sees, subsampled every history_step_s
+  history_step_s: 0.1
+  step_s: 0.1               # learned step (must equal history_step_s)
+  members: 10
+  hidden: [128, 128]
+  activation: relu
+  epochs: 8                 # early stopping on the validation split (patience)
+  lr: 0.001
+  batch_size: 512
+  unroll: 5                 # steps unrolled per training sequence (its own predictions fed back)
+  step_decay: 1.0           # weight of unroll step k: step_decay^k
+  beta: 0.0                 # beta-NLL exponent (0 = plain Gaussian NLL)
+  origins_stride_s: 0.2     # training sequences every 0.2 s of each training segment
+  patience: 3
+  max_val_sequences: 20000
+  noise:                    # injected into the measured inputs during training (sensor scale)
+    enabled: true
+    position_ft: 0.1
+    velocity_fps: 0.05
+    rate_rps: 0.002
+    angle_rad: 0.001
+  threads: 0                # torch threads (0 = torch default)
+
 forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
   origin_step_s: 0.5        # a forecast origin every 0.5 s of each test / OOD segment ...
   history_s: 2.0            # ... once 2 s of measured history exist
@@ -112,6 +137,39 @@ forecast:                   # the forecast protocol (docs/design.md), every mode
   imm_tune_origins: 2000    # validation origins the IMM noise grid search sees
   n_paths: 8                # sample paths of a single probabilistic model (GMR); ensembles: one per member
   n_boot: 1000              # paired bootstrap resamples (over segments) per interval
+
+encounters:                 # pairs of aircraft flown towards each other (stage encounters)
+  n_pairs: 500              # scored pairs
+  n_val_pairs: 200          # validation pairs: the CV spread and the IMM noise are fitted on them
+  horizon_s: 15.0           # the outcome window after the forecast time
+  history_s: 2.0            # measured history before it
+  lead_in_s: 8.0            # settling before the history
+  future_step_s: 0.05       # stored truth after the forecast time (the outcome uses full rate)
+  miss_h_ft: 3000.0         # planned horizontal miss = miss_h_ft * u^2, u ~ U[0, 1]
+  miss_v_ft: 500.0          # planned vertical offset = miss_v_ft * u^2
+  miss_exponent: 2.0
+  cpa_time_s: [4.0, 12.0]   # planned time of closest approach after the forecast time
+  wind_speed_kt: [0.0, 15.0]
+  manoeuvre_fraction: 0.5   # aircraft that turn or change speed during the horizon
+  regime_fractions: {hover: 0.34, transition: 0.33, cruise: 0.33}   # per aircraft
+  turbulence_fractions: {none: 0.25, light: 0.25, moderate: 0.25, severe: 0.25}
+  separation:               # loss of separation: both minima violated at once
+    - {h_ft: 500.0, v_ft: 100.0}
+    - {h_ft: 2000.0, v_ft: 250.0}
+  chunk_pairs: 100          # pairs flown together (memory; execution only)
+  workers: 2                # processes (execution only)
+
+conflict:                   # P(loss of separation) scored against the simulated outcomes
+  step_s: 0.5               # forecast interpolated to this time grid
+  fit_window_s: 1.0
+  n_samples: 1000           # Monte Carlo samples per pair
+  band: 0.9                 # central band of time and distance of closest approach
+  n_bins: 10                # reliability diagram bins
+  detection: 0.9            # false-alert rate reported at this detection rate
+  min_bin_count: 30         # bins with fewer encounters are not judged
+  n_paths: 8
+  imm_tune: true
+  models: [pinn]            # learned models scored besides constant velocity and the IMM
 
 tracking:
   required: false           # false: tracking server unreachable -> one warning, outputs still written

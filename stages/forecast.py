@@ -25,6 +25,7 @@ from uam_pinn.data.validate import check_finite, open_segments
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation import suite
 from uam_pinn.evaluation.protocol import ProtocolConfig
+from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.kalman import ImmConfig
 from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
@@ -61,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     # Everything that can be refused is checked before any output is written.
     loaded = suite.load_models(args.models_dir, args.data_dir / "scaler.json")
     models = {name: loaded[name] for name in ROLLED}
+    forecasters = {"forecaster": load_forecaster(args.models_dir / "forecaster")}
     frames = {split: _read(args.data_dir / f"{split}.parquet") for split in ("val", "test", "ood")}
     train_path = args.data_dir / "train.parquet"
     open_segments(train_path, ("u_true", "v_true", "w_true"))
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         splits = {}
         for split in ("test", "ood"):
             splits[split], _ = fcs.forecast_split(origins[split], models, spreads, imm_cfg,
-                                                  envelope, settings, split)
+                                                  envelope, settings, split, forecasters)
         result = fcs.ForecastResult(splits=splits, chosen=chosen,
                                     horizons_s=settings.protocol.horizons_s, envelope=envelope)
         summary = fc_report.summarise(result, settings)

@@ -1,4 +1,5 @@
-"""DVC stage `simulate`: Lift+Cruise runs -> data/raw/{segments,ood}.parquet + Fig. 2 + tables.
+"""DVC stage `simulate`: Lift+Cruise runs -> data/raw/{segments,ood}.parquet + Fig. 2 + tables
+(data set, turbulence response) + the turbulence-response figure.
 
     python stages/simulate.py --params params.yaml --out-dir data/raw [--reports-dir reports]
 """
@@ -21,6 +22,46 @@ from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import plots
 from uam_pinn.sim import summary
 from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_datasets
+
+
+RESPONSE_HEADER = (
+    "# Turbulence response of the simulated segments\n\n"
+    "Per regime x turbulence level: `std_X std_Y std_Z` (lbf) and `std_L std_M std_N` (ft*lbf) "
+    "are the std of the aero-propulsive forces and moments (body axes) over a segment's 20 s, "
+    "averaged over the group's segments; `pos_dev_std_ft` and `pos_dev_p95_ft` are the std and "
+    "95th percentile of the 3-D distance between the true position and the plan "
+    "(|x_true - ref_x, ...|, ft) over all the group's samples. The deviation includes the "
+    "controller's tracking error of the manoeuvre itself, present in calm air too.\n\n")
+
+
+def _response_figure(response: pd.DataFrame):
+    """Grouped bars per regime (one bar per turbulence level): std Z, std Y, std L, p95 of
+    the position deviation. Drawn here (no ``reporting`` code for it yet)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    panels = [("std_Z", "std of Z (lbf)"), ("std_Y", "std of Y (lbf)"),
+              ("std_L", "std of L (ft lbf)"), ("pos_dev_p95_ft", "95th pct |pos - plan| (ft)")]
+    regimes = list(dict.fromkeys(response.index.get_level_values(0)))
+    levels = list(dict.fromkeys(response.index.get_level_values(1)))
+    fig, axes = plt.subplots(1, len(panels), figsize=(16, 4.2))
+    width = 0.8 / max(len(levels), 1)
+    x = np.arange(len(regimes))
+    for ax, (col, label) in zip(axes, panels):
+        for j, level in enumerate(levels):
+            vals = [response[col].get((r, level), np.nan) for r in regimes]
+            ax.bar(x + (j - (len(levels) - 1) / 2) * width, vals, width, label=level)
+        ax.set_xticks(x, regimes)
+        ax.set_ylabel(label)
+        ax.set_yscale("log")
+        ax.grid(axis="y", alpha=0.3, which="both")
+    axes[0].legend(title="turbulence", fontsize=8)
+    fig.suptitle("Turbulence response per regime: force/moment std over a 20 s segment "
+                 "(mean over segments) and position deviation from the plan (true states)")
+    fig.tight_layout()
+    return fig
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,6 +103,17 @@ def main(argv: list[str] | None = None) -> int:
                           + tab.to_markdown() + "\n")
             io.write_text(reports / "tables" / f"extra_{name}.csv", tab.to_csv())
 
+        response = summary.turbulence_response_file(args.out_dir / "segments.parquet")
+        io.write_text(reports / "tables" / "extra_turbulence_response.md",
+                      RESPONSE_HEADER + response.round(2).reset_index().to_markdown(index=False)
+                      + "\n")
+        io.write_text(reports / "tables" / "extra_turbulence_response.csv", response.reset_index().to_csv(index=False))
+        resp_fig = reports / "figures" / "extra_turbulence_response.png"
+        io.save_figure(_response_figure(response), resp_fig)
+        for (regime, level), row in response.iterrows():
+            metrics[f"pos_dev_std_ft.{regime}.{level}"] = float(row["pos_dev_std_ft"])
+            metrics[f"std_Z_lbf.{regime}.{level}"] = float(row["std_Z"])
+
         chosen = summary.representative_segments(seg)
         data = pd.read_parquet(args.out_dir / "segments.parquet", columns=plots.FIG02_COLUMNS,
                                filters=[("segment_id", "in", list(chosen.values()))])
@@ -71,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         io.write_json(reports / "metrics" / "simulate.json", metrics)
         run.log_metrics(metrics)
         run.log_artifact(fig_path)
+        run.log_artifact(resp_fig)
+        run.log_artifact(reports / "tables" / "extra_turbulence_response.md")
         for name, _ in tables:
             run.log_artifact(reports / "tables" / f"extra_{name}.md")
     return 0

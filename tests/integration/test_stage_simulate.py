@@ -524,3 +524,38 @@ def test_chunk_whose_runs_all_diverge(tmp_path: Path, tiny_params, monkeypatch) 
     assert diverged == [0, 1, 2]
     df = pd.read_parquet(dest)
     assert tuple(df.columns) == SEGMENT_COLUMNS and len(df) == 0
+
+
+# --------------------------------------------------------------------------- turbulence response
+def test_turbulence_response_table_one_row_per_regime_and_level(base: StageResult) -> None:
+    seg = base.segments()
+    table = pd.read_csv(base.reports / "tables" / "extra_turbulence_response.csv")
+    expected = set(map(tuple, seg[["regime", "turbulence"]].drop_duplicates().to_numpy()))
+    got = list(map(tuple, table[["regime", "turbulence"]].to_numpy()))
+    assert len(got) == len(set(got)) and set(got) == expected
+    counts = seg.groupby(["regime", "turbulence"])["segment_id"].nunique()
+    for _, row in table.iterrows():
+        assert row["n_segments"] == counts[(row["regime"], row["turbulence"])]
+        # The 95th percentile of |true - plan| from the data's own columns.
+        g = seg[(seg.regime == row["regime"]) & (seg.turbulence == row["turbulence"])]
+        d = np.sqrt((g.x_true - g.ref_x) ** 2 + (g.y_true - g.ref_y) ** 2 + (g.z_true - g.ref_z) ** 2)
+        assert row["pos_dev_p95_ft"] == pytest.approx(np.percentile(d, 95), rel=1e-9)
+    md = (base.reports / "tables" / "extra_turbulence_response.md").read_text()
+    assert md.startswith("# ") and "lbf" in md
+    png = (base.reports / "figures" / "extra_turbulence_response.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_hover_force_std_grows_with_turbulence() -> None:
+    """One hover plan flown in each turbulence level with the same seed: the std of the
+    vertical force Z rises with the level (the inflow-dependent rotors and the wind-profile
+    Dryden floor make hover turbulence felt; with thrust = k Omega^2 and a 10 ft/s floor it
+    was 0.4-4 lbf). Same plan and seed, so only the turbulence differs."""
+    from uam_pinn.sim.fly import Waypoint, fly
+
+    plan = [Waypoint(0.0, (0.0, 0.0, -300.0), (0.0, 0.0, 0.0)),
+            Waypoint(20.0, (0.0, 0.0, -300.0), (0.0, 0.0, 0.0))]
+    std_z = [float(fly(plan, turbulence=level, seed=4, dt=0.01)["Z"].iloc[200:].std())
+             for level in TURBULENCE_LEVELS]
+    assert all(a < b for a, b in zip(std_z, std_z[1:])), std_z
+    assert std_z[-1] > 20.0, std_z  # tens of lbf at severe, not the old few lbf

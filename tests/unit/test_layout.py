@@ -25,10 +25,11 @@ ALLOWED: dict[str, set[str]] = {
     "models": {"physics", "data"} | LEAVES,
     "training": {"models", "data", "physics", "sim"} | LEAVES,
     "evaluation": {"models", "data", "physics", "sim"} | LEAVES,
-    "reporting": {"evaluation", "models", "data", "physics", "sim"} | LEAVES,
-    "serving": {"evaluation", "models", "data", "physics"} | LEAVES,
-    "pipeline": {"serving", "reporting", "evaluation", "training", "models", "data", "sim",
-                 "physics"} | LEAVES,
+    "conflict": {"evaluation", "models", "data", "physics", "sim"} | LEAVES,
+    "reporting": {"conflict", "evaluation", "models", "data", "physics", "sim"} | LEAVES,
+    "serving": {"conflict", "evaluation", "models", "data", "physics"} | LEAVES,
+    "pipeline": {"serving", "reporting", "conflict", "evaluation", "training", "models", "data",
+                 "sim", "physics"} | LEAVES,
 }
 
 

@@ -98,7 +98,9 @@ LEAVES = leaf_fields()
 INT_LEAVES = [p for p, a in LEAVES if a is int]
 FLOAT_LEAVES = [p for p, a in LEAVES if a is float]
 BOOL_LEAVES = [p for p, a in LEAVES if a is bool]
-LIST_LEAVES = [p for p, a in LEAVES if typing.get_origin(a) is list]
+#: Lists of names (checked against their allowed values), not of numbers.
+NAME_LISTS = {"conflict.models"}
+LIST_LEAVES = [p for p, a in LEAVES if typing.get_origin(a) is list and p not in NAME_LISTS]
 # Lists whose length is free (a sweep of values): one or three floats are valid there.
 FREE_LENGTH_LISTS = {"preprocess.filter.k_sweep", "evaluate.rollout_horizons_s", "forecast.horizons_s",
                      "evaluate.coverage_levels"}
@@ -546,3 +548,8 @@ def test_any_normalised_fractions_parse(section: tuple[str, tuple[str, ...]],
     scale = data.draw(st.floats(0.0, 3.0).filter(lambda s: abs(s - 1.0) > 1e-4))
     msg = error_of(nested(key, {k: v * scale for k, v in fractions.items()}))
     assert_names(msg, key)
+
+
+def test_unknown_model_name_in_a_name_list_raises() -> None:
+    assert_names(error_of(nested("conflict.models", ["pinn", "no_such_model"])),
+                 "conflict.models", "no_such_model")

@@ -285,6 +285,12 @@ def own_type_values(path: str) -> st.SearchStrategy:
                  else st.floats(float(lo), float(hi)))
     elif path.endswith("ray_address"):
         strat = st.sampled_from([None, "auto", "ray://head:10001", "10.0.0.1:6379"])
+    elif default and all(hasattr(x, "model_dump") for x in default):  # a list of sections
+        strat = st.floats(0.5, 1.0).map(lambda k, d=default: [
+            {key: v * k for key, v in x.model_dump().items()} for x in d])
+    elif default and all(isinstance(x, str) for x in default):  # a list of names
+        names = typing.get_args(typing.get_args(ann)[0]) or tuple(default)
+        strat = st.lists(st.sampled_from(names), min_size=1, max_size=len(names), unique=True)
     else:  # lists: the default, or the default scaled (ranges stay ordered, bounds kept)
         strat = st.floats(0.5, 1.0).map(
             lambda k, d=default: [type(x)(x * k) if not isinstance(x, bool) else x for x in d])

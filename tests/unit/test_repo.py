@@ -246,7 +246,7 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
 
 #: Settings that decide where and how fast a stage runs, never its bytes: no stage lists them,
 #: so switching them re-runs nothing (tests/e2e/test_smoke.py shows it with dvc status).
-EXECUTION_ONLY = {"simulate.workers", "simulate.executor", "simulate.ray_address",
+EXECUTION_ONLY = {"encounters.chunk_pairs", "encounters.workers", "simulate.workers", "simulate.executor", "simulate.ray_address",
                   "simulate.ray_cpus_per_chunk", "simulate.chunk_size",
                   "preprocess.chunk_segments", "ensemble.workers", "ensemble.executor",
                   "ensemble.ray_address", "ensemble.ray_cpus_per_shard",

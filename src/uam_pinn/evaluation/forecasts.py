@@ -38,6 +38,7 @@ from uam_pinn.evaluation.protocol import (
 )
 from uam_pinn.models import kalman, kinematic
 from uam_pinn.models.kinematic import Forecast, GaussianSpread, forecast_from_states
+from uam_pinn.models.forecaster import Forecaster
 from uam_pinn.models.predictor import EnsemblePredictor, Predictor
 from uam_pinn.physics.frames import body_to_ned
 
@@ -235,9 +236,12 @@ def fit_on_validation(val: OriginSet, settings: ForecastSettings
 
 def forecast_split(origins: OriginSet, models: dict[str, Predictor],
                    spreads: dict[str, GaussianSpread], imm_cfg: kalman.ImmConfig,
-                   envelope: Envelope, settings: ForecastSettings, split: str
+                   envelope: Envelope, settings: ForecastSettings, split: str,
+                   forecasters: dict[str, Forecaster] | None = None
                    ) -> tuple[SplitForecasts, dict[str, Forecast]]:
-    """Every forecaster on one split's origins, scored against the truth."""
+    """Every forecaster on one split's origins, scored against the truth: the baselines, the
+    one-step ``models`` rolled out, and the multi-step ``forecasters`` (their own rollout from
+    the last ``history_s`` of each origin's measured history, one sampled path per member)."""
     p = settings.protocol
     truth = origins.truth
     forecasts: dict[str, Forecast] = {}
@@ -253,6 +257,12 @@ def forecast_split(origins: OriginSet, models: dict[str, Predictor],
         t0 = time.perf_counter()
         rng = np.random.default_rng([settings.seed, 0xF0, i, 0 if split == "test" else 1])
         forecasts[name] = model_forecast(model, origins, p, rng, settings.n_paths)
+        seconds[name] = time.perf_counter() - t0
+    for i, (name, fc_model) in enumerate((forecasters or {}).items()):
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([settings.seed, 0xFC, i, 0 if split == "test" else 1])
+        hist = origins.history[:, -fc_model.feature.n_samples:]
+        forecasts[name] = fc_model.rollout(hist, p.horizons_s, rng=rng).forecast
         seconds[name] = time.perf_counter() - t0
     cv_err = np.linalg.norm(forecasts["constant_velocity"].pos_mean - truth[..., 0:3], axis=-1)
     out = SplitForecasts(n_origins=len(origins),

@@ -185,6 +185,8 @@ class SimulateParams(_Section):
     regime_fractions: RegimeFractions = RegimeFractions()
     turbulence_fractions: TurbulenceFractions = TurbulenceFractions()
     reference_fractions: ReferenceFractions = ReferenceFractions()
+    # Share of hover runs that take off from / land on the ground (z = 0), half each.
+    takeoff_landing_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.3
     wind: WindParams = WindParams()
     ood: OodParams = OodParams()
     sensor_noise: SensorNoiseParams = SensorNoiseParams()
@@ -359,6 +361,105 @@ class ForecastParams(_Section):
         return self
 
 
+class ForecasterNoiseParams(_Section):
+    """Sensor-scale Gaussian noise injected into the forecaster's training inputs (sigma)."""
+
+    enabled: bool = True
+    position_ft: NonNegFloat = 0.1
+    velocity_fps: NonNegFloat = 0.05
+    rate_rps: NonNegFloat = 0.002
+    angle_rad: NonNegFloat = 0.001
+
+
+class ForecasterParams(_Section):
+    """The forecaster (stage ``train_forecaster``): own-frame history, learned step, multi-step
+    training. ``step_s`` must equal ``history_step_s``; seconds must be whole numbers of
+    ``base.dt_s`` (checked by the library config)."""
+
+    history_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    history_step_s: Annotated[float, Field(gt=0.0, le=2.0)] = 0.1
+    step_s: Annotated[float, Field(gt=0.0, le=2.0)] = 0.1
+    members: Annotated[int, Field(ge=1, le=200)] = 10
+    hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1, max_length=8)] = [128, 128]
+    activation: choices(Activation) = "relu"
+    epochs: Annotated[int, Field(ge=1, le=10_000)] = 8
+    lr: Annotated[float, Field(gt=0.0, le=1.0)] = 0.001
+    batch_size: Annotated[int, Field(ge=1, le=1_000_000)] = 512
+    unroll: Annotated[int, Field(ge=1, le=200)] = 5
+    step_decay: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    beta: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    origins_stride_s: Annotated[float, Field(gt=0.0, le=20.0)] = 0.2
+    patience: Annotated[int, Field(ge=1, le=10_000)] = 3
+    max_val_sequences: Annotated[int, Field(ge=1, le=10_000_000)] = 20_000
+    noise: ForecasterNoiseParams = ForecasterNoiseParams()
+    threads: Annotated[int, Field(ge=0, le=256)] = 0
+
+    @model_validator(mode="after")
+    def _step_is_buffer_spacing(self) -> "ForecasterParams":
+        if abs(self.step_s - self.history_step_s) > 1e-9:
+            raise FieldError("step_s", self.step_s,
+                             f"must equal history_step_s ({self.history_step_s:g} s)")
+        if self.history_step_s > self.history_s:
+            raise FieldError("history_step_s", self.history_step_s,
+                             f"must be at most history_s ({self.history_s:g} s)")
+        return self
+
+
+class SeparationParams(_Section):
+    """One separation minimum: loss of separation = horizontal AND vertical below it."""
+
+    h_ft: Annotated[float, Field(gt=0.0, le=100_000.0)]
+    v_ft: Annotated[float, Field(gt=0.0, le=10_000.0)]
+
+
+class EncountersParams(_Section):
+    """The ``encounters`` stage: simulated pairs of aircraft (``sim.encounters``)."""
+
+    n_pairs: Annotated[int, Field(ge=1, le=100_000)] = 500
+    n_val_pairs: Annotated[int, Field(ge=1, le=100_000)] = 200
+    horizon_s: Annotated[float, Field(gt=0.0, le=60.0)] = 15.0
+    history_s: Annotated[float, Field(gt=0.0, le=10.0)] = 2.0
+    lead_in_s: Annotated[float, Field(ge=0.0, le=60.0)] = 8.0
+    future_step_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    miss_h_ft: Annotated[float, Field(gt=0.0, le=100_000.0)] = 3000.0
+    miss_v_ft: Annotated[float, Field(ge=0.0, le=10_000.0)] = 500.0
+    miss_exponent: Annotated[float, Field(gt=0.0, le=10.0)] = 2.0
+    cpa_time_s: PositiveRange = [4.0, 12.0]
+    wind_speed_kt: Range = [0.0, 15.0]
+    manoeuvre_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+    regime_fractions: RegimeFractions = RegimeFractions()
+    turbulence_fractions: TurbulenceFractions = TurbulenceFractions()
+    separation: Annotated[list[SeparationParams], Field(min_length=1, max_length=4)] = [
+        SeparationParams(h_ft=500.0, v_ft=100.0), SeparationParams(h_ft=2000.0, v_ft=250.0)]
+    chunk_pairs: Annotated[int, Field(ge=1, le=10_000)] = 100
+    workers: Annotated[int, Field(ge=1, le=64)] = 2
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "EncountersParams":
+        _check_range("cpa_time_s", self.cpa_time_s)
+        _check_range("wind_speed_kt", self.wind_speed_kt)
+        if self.cpa_time_s[1] > self.horizon_s:
+            raise FieldError("cpa_time_s", self.cpa_time_s,
+                             f"must end within horizon_s ({self.horizon_s:g} s)")
+        return self
+
+
+class ConflictParams(_Section):
+    """The ``conflict`` stage: P(loss of separation) of each forecaster, scored."""
+
+    step_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.5
+    fit_window_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    n_samples: Annotated[int, Field(ge=10, le=100_000)] = 1000
+    band: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.9
+    n_bins: Annotated[int, Field(ge=2, le=100)] = 10
+    detection: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9
+    min_bin_count: Annotated[int, Field(ge=1)] = 30
+    n_paths: Annotated[int, Field(ge=2, le=1000)] = 8
+    imm_tune: bool = True
+    models: Annotated[list[Literal["pinn", "physics_free", "standard_nn", "gmr"]],
+                      Field(max_length=4)] = ["pinn"]
+
+
 class TrackingParams(_Section):
     """MLflow tracking of the stages (where: ``MLFLOW_TRACKING_URI`` or the repo's mlflow.db)."""
 
@@ -380,6 +481,9 @@ class Params(_Section):
     baselines: BaselinesParams = BaselinesParams()
     evaluate: EvaluateParams = EvaluateParams()
     forecast: ForecastParams = ForecastParams()
+    forecaster: ForecasterParams = ForecasterParams()
+    encounters: EncountersParams = EncountersParams()
+    conflict: ConflictParams = ConflictParams()
     tracking: TrackingParams = TrackingParams()
 
     @model_validator(mode="after")

@@ -30,6 +30,7 @@ def dataset_config(sim: SimulateParams) -> DatasetConfig:
         regime_fractions=sim.regime_fractions.model_dump(),
         turbulence_fractions=sim.turbulence_fractions.model_dump(),
         reference_fractions=sim.reference_fractions.model_dump(),
+        takeoff_landing_fraction=sim.takeoff_landing_fraction,
         wind=WindConfig(**_ranges(sim.wind)), ood=OodConfig(**_ranges(sim.ood)),
         sensor_noise=SensorNoiseConfig(**sim.sensor_noise.model_dump()),
         glitches=GlitchConfig(**sim.glitches.model_dump()), chunk_size=sim.chunk_size)

@@ -28,7 +28,7 @@ from uam_pinn.reporting.forecast_tables import (
 )
 
 #: Learned models whose claims need >= 3 training seeds; the default pipeline trains one.
-TRAINED = ("pinn", "physics_free", "standard_nn", "gmr")
+TRAINED = ("pinn", "physics_free", "standard_nn", "gmr", "forecaster")
 
 
 def _f(x) -> float | None:

@@ -242,6 +242,25 @@ def _forecast(m: dict) -> list[str]:
     return out
 
 
+def _conflict(m: dict) -> list[str]:
+    """P(loss of separation) scored against simulated outcomes (stage ``conflict``)."""
+    from uam_pinn.reporting import conflict as cf
+
+    summary = m.get("conflict")
+    if not isinstance(summary, dict) or not summary.get("models"):
+        return ["The conflict stage has not run (reports/metrics/conflict.json is missing)."]
+    enc = m.get("encounters") or {}
+    return [f"{summary.get('n_pairs')} encounter pairs (simulated by the `encounters` stage; "
+            f"{(enc.get('val') or {}).get('n_pairs', 'n/a')} separate validation pairs fit the CV spread and "
+            "tune the IMM). A loss of separation is both minima violated at once (h_ft, v_ft) "
+            "by the true states within the look-ahead; the probability comes from sampling each "
+            "aircraft's forecast (errors fully correlated in time, aircraft independent). "
+            "brier_vs_cv: Brier score over constant velocity's (target <= 0.7); "
+            "max_rel_gap_30: largest reliability gap over bins with >= 30 pairs (target "
+            "<= 0.05). Figure: figures/extra_conflict_reliability.png.", "",
+            cf.markdown(summary)]
+
+
 def _dataset(m: dict) -> list[str]:
     sim, pre = m.get("simulate") or {}, m.get("preprocess") or {}
     known = [(sim, "n_segments", "training-distribution segments simulated"),
@@ -416,6 +435,7 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
         lines.extend([f"## {title}", "", *body, ""])
 
     section("Forecasts against the truth (test and OOD)", _forecast(metrics))
+    section("Conflict probability (simulated encounters)", _conflict(metrics))
     section("Data set", _dataset(metrics))
     cfg = _get(metrics, "evaluate", "config")
     section("Configuration", [_table([[k, v] for k, v in cfg.items()], ["setting", "value"])]

@@ -2,6 +2,7 @@
 
     uam-pinn predict --model URI_OR_DIR --input states.parquet --output predictions.parquet
     uam-pinn predict --model URI_OR_DIR --input states.parquet --output traj.parquet --rollout 5
+    uam-pinn conflict --model cv|imm|DIR --ownship a.parquet --intruder b.parquet --horizon 15
 
 Input: a Parquet (or CSV) table with the 12 state columns (x y z u v w p q r phi theta psi;
 ft, ft/s, rad/s, rad). One-step output: per state ``<s>_mean`` and ``<s>_sigma_{epistemic,
@@ -102,6 +103,96 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
     return n * k
 
 
+#: Shortest history the conflict command accepts (s): the CV fit window and two IMM updates.
+MIN_CONFLICT_HISTORY_S = 1.0
+
+
+def _history(path: Path) -> tuple[np.ndarray, float]:
+    """(T, 12) measured states of one aircraft and its sample step from a table with ``t``."""
+    from uam_pinn.data.schema import STATES
+
+    frame = _read(path)
+    missing = [c for c in ("t", *STATES) if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{path}: missing columns {', '.join(missing)} (needs t and the 12 "
+                         "states)")
+    values = frame[["t", *STATES]].to_numpy(np.float64)
+    if not np.all(np.isfinite(values)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(values), axis=1))[0])
+        raise ValueError(f"{path}: row {row} holds NaN or inf; give finite states")
+    t = values[:, 0]
+    steps = np.diff(t)
+    if len(t) < 3 or np.any(steps <= 0) or np.ptp(steps) > 1e-6 * max(steps.mean(), 1e-9):
+        raise ValueError(f"{path}: t must increase in equal steps (a uniformly sampled history)")
+    dt = float(steps.mean())
+    if dt > MAX_DT_S:
+        raise ValueError(f"{path}: sample step {dt:g} s; at most {MAX_DT_S:g} s")
+    if t[-1] - t[0] < MIN_CONFLICT_HISTORY_S - 1e-9:
+        raise ValueError(f"{path}: history of {t[-1] - t[0]:g} s; need at least "
+                         f"{MIN_CONFLICT_HISTORY_S:g} s")
+    return values[:, 1:], dt
+
+
+def conflict(model_ref: str, own_path: Path, intruder_path: Path, horizon_s: float,
+             h_min_ft: float, v_min_ft: float, step_s: float = 0.5) -> str:
+    """P(loss of separation) of two aircraft from their measured histories; one text line per
+    result."""
+    from uam_pinn.conflict import evaluate as cf
+    from uam_pinn.conflict.probability import loss_of_separation
+    from uam_pinn.models import kalman
+    from uam_pinn.models.kinematic import GaussianSpread, constant_velocity
+
+    _positive("--horizon", horizon_s, 120.0)
+    _positive("--step", step_s, horizon_s)
+    for name, v in (("--h-min-ft", h_min_ft), ("--v-min-ft", v_min_ft)):
+        if not math.isfinite(v) or v <= 0:
+            raise ValueError(f"{name} {v!r}: must be a positive number of feet")
+    own, dt_o = _history(own_path)
+    intr, dt_i = _history(intruder_path)
+    if abs(dt_o - dt_i) > 1e-9:
+        raise ValueError(f"{own_path} is sampled every {dt_o:g} s, {intruder_path} every "
+                         f"{dt_i:g} s; give both at one rate")
+    n = min(len(own), len(intr))
+    hist = np.stack([own[-n:], intr[-n:]])
+    settings = cf.ConflictSettings(horizon_s=horizon_s, step_s=step_s, dt_s=dt_o,
+                                   history_s=(n - 1) * dt_o,
+                                   separation=((h_min_ft, v_min_ft),))
+    h = settings.horizons_s
+    if not h:
+        raise ValueError(f"--horizon {horizon_s}: must be at least --step ({step_s:g} s)")
+    if model_ref == "cv":
+        fc = constant_velocity(hist, dt_o, h, settings.fit_window_s)
+        # No validation set at hand: a spread growing with horizon (1 sigma): horizontal
+        # 1 ft/s velocity error + 0.05 g unforeseen acceleration, vertical 0.5 ft/s + 0.01 g.
+        ht = np.asarray(h)[:, None]
+        sig = np.array([1.0, 1.0, 0.5]) * ht + 0.5 * np.array([1.6, 1.6, 0.32]) * ht**2
+        fc = GaussianSpread(var=sig**2).apply(fc)
+        note = "cv: spread 1 ft/s + 0.05 g horizontal, 0.5 ft/s + 0.01 g vertical (not fitted)"
+    elif model_ref == "imm":
+        fc = kalman.imm_forecast(hist, dt_o, h)
+        note = "imm: default ImmConfig"
+    else:
+        from uam_pinn.models.loading import load_predictor
+
+        path = Path(model_ref)
+        if not path.is_dir():
+            raise ValueError(f"--model {model_ref}: give cv, imm or a model folder")
+        fc = cf.forecast_models(hist, {"model": load_predictor(path)}, settings)["model"]
+        note = f"{model_ref}: rolled out"
+    if not np.all(np.isfinite(fc.pos_mean)):
+        raise ValueError(f"--model {model_ref}: the forecast diverged (non-finite positions)")
+    est = loss_of_separation(cf._take(fc, 0), cf._take(fc, 1), times_s=h, h_min_ft=h_min_ft,
+                             v_min_ft=v_min_ft, step_s=step_s,
+                             own_origin=hist[0:1, -1, 0:3], intruder_origin=hist[1:2, -1, 0:3])
+    lo, hi = est.miss_band[0]
+    tlo, thi = est.t_cpa_band[0]
+    return (f"P(loss of separation {h_min_ft:g} ft / {v_min_ft:g} ft within {horizon_s:g} s) = "
+            f"{est.p_los[0]:.3f}\n"
+            f"time of closest approach = {est.t_cpa_s[0]:.1f} s (90 % band {tlo:.1f}-{thi:.1f} s)\n"
+            f"horizontal miss distance = {est.miss_ft[0]:.0f} ft (90 % band {lo:.0f}-{hi:.0f} ft)"
+            f"\nmodel: {note}; {est.n_samples} samples")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="uam-pinn", description=__doc__,
                                  formatter_class=argparse.RawTextHelpFormatter)
@@ -122,8 +213,19 @@ def main(argv: list[str] | None = None) -> int:
                    help="larger request bodies get HTTP 413 (default 1000000)")
     s.add_argument("--allow-extra-columns", action="store_true",
                    help="drop request columns other than the 12 states instead of HTTP 400")
+    c = sub.add_parser("conflict", help="probability that two aircraft lose separation")
+    c.add_argument("--model", required=True, help="cv, imm or a model folder")
+    c.add_argument("--ownship", required=True, type=Path, help="measured history (t + states)")
+    c.add_argument("--intruder", required=True, type=Path)
+    c.add_argument("--horizon", type=float, default=15.0, metavar="SECONDS")
+    c.add_argument("--h-min-ft", type=float, default=500.0)
+    c.add_argument("--v-min-ft", type=float, default=100.0)
     args = ap.parse_args(argv)
     try:
+        if args.command == "conflict":
+            print(conflict(args.model, args.ownship, args.intruder, args.horizon,
+                           args.h_min_ft, args.v_min_ft))
+            return 0
         if args.command == "serve":
             from uam_pinn.serving.server import DEFAULT_MAX_REQUEST_BYTES, serve
 

@@ -61,6 +61,9 @@ class DatasetConfig:
     regime_fractions: dict[str, float] = field(default_factory=dict)
     turbulence_fractions: dict[str, float] = field(default_factory=dict)
     reference_fractions: dict[str, float] = field(default_factory=dict)
+    #: Share of the hover runs that are a take-off from or a landing onto the ground (half
+    #: each; ``sim.reference.ground_variant``).
+    takeoff_landing_fraction: float = 0.3
     wind: WindConfig = WindConfig()
     ood: OodConfig = OodConfig()
     sensor_noise: SensorNoiseConfig = SensorNoiseConfig()

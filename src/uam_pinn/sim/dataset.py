@@ -138,7 +138,8 @@ def _simulate(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
         rng = np.random.default_rng([seed, spec.stream, spec.index])
         env = _environment(rng, spec, params, n_steps)
         plans.append(plan_run(rng, spec.regime, spec.reference, t, params.segment_duration_s,
-                              env.wind_ned))
+                              env.wind_ned,
+                              takeoff_landing_fraction=params.takeoff_landing_fraction))
         envs.append(env)
     vehicle = LiftCruiseVehicle()
     inputs = prepare_chunk(vehicle, plans, envs, dt)

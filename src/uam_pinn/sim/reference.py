@@ -14,11 +14,16 @@ Regimes and what they fly (speeds in the reference, ground-relative):
 - transition: hover-to-cruise acceleration to 105-130 kt with climb, the window covering the
   40-95 kt blend;
 - cruise: 105-130 kt with turns (bank <= ~20 deg in the reference), climbs and descents.
+
+Take-off and landing (``ground_variant``): a fraction of the hover runs
+(``plan_run(takeoff_landing_fraction=...)``) start on the ground (z = 0) and climb to 40-100 ft,
+or descend from 40-100 ft and end on the ground, with a ground hold of 2 s to half a window
+inside the recorded window. Ground contact itself is ``sim.simulate.ground_contact`` (a floor).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -47,6 +52,7 @@ class RunPlan:
     psi: np.ndarray
     pos0: np.ndarray
     window_start_s: float
+    ground: str = ""  # '' | 'takeoff' | 'landing' (``ground_variant``)
 
 
 def build_reference(plan: RunPlan, dt: float) -> np.ndarray:
@@ -241,7 +247,7 @@ def with_wind_drift(plan: RunPlan, wind_ned: np.ndarray) -> RunPlan:
     fade = s * s * (3.0 - 2.0 * s)
     wind_h = np.array([wind_ned[0], wind_ned[1], 0.0])
     vel = plan.vel + fade[:, None] * wind_h[None, :]
-    return RunPlan(plan.regime, plan.reference, vel, plan.psi, plan.pos0, plan.window_start_s)
+    return replace(plan, vel=vel)
 
 
 #: Lowest reference altitude (ft) per regime: random climbs and descents are mirrored or
@@ -266,11 +272,105 @@ def keep_above(plan: RunPlan, floor_ft: float, dt: float) -> RunPlan:
         vz = vz * max(h0 - floor_ft, 0.0) / drop
     vel = plan.vel.copy()
     vel[:, 2] = vz
-    return RunPlan(plan.regime, plan.reference, vel, plan.psi, plan.pos0, plan.window_start_s)
+    return replace(plan, vel=vel)
+
+
+# --- take-off and landing ------------------------------------------------------------------
+
+#: Top of a take-off climb / start of a landing descent (ft above ground).
+GROUND_TOP_FT = (40.0, 100.0)
+#: Peak vertical speed of the climb or descent (ft/s).
+GROUND_VERTICAL_SPEED_FPS = (3.0, 8.0)
+#: Altitude (ft) over which the hover plan's horizontal motion fades in: none on the ground.
+GROUND_FADE_FT = 30.0
+
+
+def _climb_duration(kind: str, h_top: float, v: float, shape: float, t_max: float) -> float:
+    """Duration (s) of a climb by ``h_top`` ft at peak vertical speed ``v`` (at most ``t_max``)."""
+    if kind == "ramp":
+        ta = 1.5 + 1.5 * shape
+        return float(np.clip(h_top / v + ta, 2.0 * ta + 0.5, t_max))
+    if kind == "sinusoid":
+        return float(min(0.5 * np.pi * h_top / v, t_max))
+    if kind == "bezier":
+        return float(min(1.875 * h_top / v, t_max))  # a quintic smoothstep peaks at 1.875 x mean
+    raise KeyError(kind)
+
+
+def _climb_profile(t: np.ndarray, kind: str, t0: float, h_top: float, dur: float, shape: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Height above the start (ft) and its rate (ft/s) of a climb by ``h_top`` from rest at
+    ``t0`` to rest at ``t0 + dur``; the shape follows the reference kind (``shape`` in [0, 1)).
+
+    ramp: trapezoidal vertical speed (linear ramps of 1.5-3 s); sinusoid: 1 - cos height;
+    bezier: a quintic Bezier through a mid-climb waypoint (zero rate and acceleration at both
+    ends). Every profile rises monotonically from 0 to ``h_top``.
+    """
+    if kind == "ramp":
+        ta = 1.5 + 1.5 * shape
+        v = h_top / (dur - ta)
+        rate = piecewise_linear(t, t0 + np.array([0.0, ta, dur - ta, dur]),
+                                np.array([0.0, v, v, 0.0]))
+        tau = np.clip(t - t0, 0.0, dur)
+        # Closed-form integral of the trapezoid (accelerate, hold, decelerate).
+        up = 0.5 * v / ta * np.minimum(tau, ta) ** 2
+        hold = v * np.clip(tau - ta, 0.0, dur - 2.0 * ta)
+        s = np.clip(tau - (dur - ta), 0.0, ta)
+        down = v * s - 0.5 * v / ta * s ** 2
+        return up + hold + down, rate
+    if kind == "sinusoid":
+        tau = np.clip((t - t0) / dur, 0.0, 1.0)
+        return (0.5 * h_top * (1.0 - np.cos(np.pi * tau)),
+                0.5 * np.pi * h_top / dur * np.sin(np.pi * tau))
+    if kind == "bezier":
+        mid = 0.4 + 0.2 * shape
+        knots = t0 + np.array([0.0, mid * dur, dur])
+        d = np.array([[0.0, 0.0, 0.0], [mid * h_top, 1.2 * h_top / dur, 0.0], [h_top, 0.0, 0.0]])
+        return bezier(t, knots, d), bezier_rate(t, knots, d)
+    raise KeyError(kind)
+
+
+def ground_variant(rng: np.random.Generator, plan: RunPlan, t: np.ndarray, seg: float,
+                   takeoff: bool) -> RunPlan:
+    """Turn a hover plan into a take-off (from z = 0) or a landing (ending at z = 0).
+
+    The vertical channel is replaced by a climb from the ground to 40-100 ft (take-off) or a
+    descent from 40-100 ft to the ground (landing), at a peak vertical speed of 3-8 ft/s, with
+    zero vertical speed at lift-off and at touchdown. The recorded window holds 2 s to half a
+    window on the ground: before lift-off, or after touchdown. The hover plan's horizontal
+    motion and heading are kept, the horizontal velocity scaled by a smoothstep of the
+    reference altitude over the lowest 30 ft (no translation on the ground). Ground effect on
+    the rotors is not modelled.
+    """
+    t_end = float(t[-1])
+    window = float(rng.uniform(min(10.0, t_end - seg), t_end - seg))
+    h_top = rng.uniform(*GROUND_TOP_FT)
+    v = rng.uniform(*GROUND_VERTICAL_SPEED_FPS)
+    on_ground = rng.uniform(2.0, 0.5 * seg)
+    shape = rng.random()
+    if takeoff:
+        t_lift = window + on_ground
+        dur = _climb_duration(plan.reference, h_top, v, shape, t_end - t_lift)
+        height, rate = _climb_profile(t, plan.reference, t_lift, h_top, dur, shape)
+        alt, vz = height, -rate
+    else:
+        t_touch = window + seg - on_ground
+        dur = _climb_duration(plan.reference, h_top, v, shape, t_touch - 1.0)
+        height, rate = _climb_profile(t, plan.reference, t_touch - dur, h_top, dur, shape)
+        alt, vz = h_top - height, rate
+    fade = np.clip(alt / GROUND_FADE_FT, 0.0, 1.0)
+    fade = fade * fade * (3.0 - 2.0 * fade)
+    vel = plan.vel.copy()
+    vel[:, 0:2] *= fade[:, None]
+    vel[:, 2] = vz
+    pos0 = np.array([plan.pos0[0], plan.pos0[1], -float(alt[0])])
+    return replace(plan, vel=vel, pos0=pos0, window_start_s=window,
+                   ground="takeoff" if takeoff else "landing")
 
 
 def plan_run(rng: np.random.Generator, regime: str, reference: str, t: np.ndarray,
-             segment_duration_s: float, wind_ned: np.ndarray | None = None) -> RunPlan:
+             segment_duration_s: float, wind_ned: np.ndarray | None = None, *,
+             takeoff_landing_fraction: float = 0.0) -> RunPlan:
     """Draw one run's reference.
 
     Args:
@@ -281,11 +381,19 @@ def plan_run(rng: np.random.Generator, regime: str, reference: str, t: np.ndarra
         segment_duration_s: length of the recorded window (s).
         wind_ned: the run's mean wind (ft/s, NED); wing-borne references then hold airspeed
             (``with_wind_drift``). None keeps the references ground-relative.
+        takeoff_landing_fraction: probability that a hover run becomes a take-off or (equally
+            likely) a landing (``ground_variant``). The draws come after the hover generator's,
+            so the other hover plans are those drawn without it.
 
     Raises:
         KeyError: unknown regime or reference name (params validation catches these first).
     """
     plan = GENERATORS[regime](rng, t, reference, segment_duration_s)
+    if regime == "hover" and takeoff_landing_fraction > 0.0:
+        u = rng.random()
+        if u < takeoff_landing_fraction:
+            return ground_variant(rng, plan, t, segment_duration_s,
+                                  takeoff=u < 0.5 * takeoff_landing_fraction)
     plan = keep_above(plan, MIN_ALTITUDE_FT[regime], float(t[1] - t[0]))
     if wind_ned is not None and regime != "hover":
         plan = with_wind_drift(plan, wind_ned)

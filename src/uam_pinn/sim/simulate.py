@@ -102,7 +102,8 @@ class ChunkResult:
     Attributes:
         samples: (n_runs, n_window, len(LOGGED)) float64 values, columns ``LOGGED``.
         diverged: (n_runs,) True where a run left the flight envelope (non-finite state, bank or
-            pitch beyond 80 deg, or below ground) before its window ended.
+            pitch beyond 80 deg, below ground, or a crash: meeting the ground faster than
+            ``CRASH_SINK_RATE_FPS``) before its window ended.
     """
 
     samples: np.ndarray
@@ -149,10 +150,49 @@ def trim_state(vehicle: LiftCruiseVehicle, plan: RunPlan, wind_ned: np.ndarray
     return state, Effectors(np.zeros((1, n_rot)), pusher, surfaces)
 
 
+#: Tolerance (ft) of the below-ground check: ``ground_contact`` keeps z <= 0 exactly, so only
+#: a start state below the ground (or a floor that failed) counts.
+GROUND_TOLERANCE_FT = 0.01
+#: A run that meets the ground sinking faster than this (ft/s, NED down) has crashed and counts
+#: as diverged; a take-off or landing touches down at well under 2 ft/s.
+CRASH_SINK_RATE_FPS = 10.0
+
+
+def ground_contact(state: np.ndarray) -> np.ndarray:
+    """The ground as a floor at z = 0 (NED, flat earth), applied to ``state`` in place.
+
+    Model: after each integration step, a run below the ground (z > 0) is put back on it
+    (z = 0) and the downward component of its NED velocity is removed (a perfectly inelastic,
+    frictionless contact: no bounce, horizontal velocity, attitude and rates kept). There is
+    no landing gear, no ground reaction force in the recorded forces and no ground effect on
+    the rotors, so at a sample after a contact the recorded state differs from the free RK4 step
+    that the recorded derivative describes (by < dt x the sink rate, e.g. < 5 mm at 1 ft/s).
+    Runs above the ground are not touched, bit for bit.
+
+    Returns:
+        (n,) True where a run met the ground sinking faster than ``CRASH_SINK_RATE_FPS``.
+    """
+    below = np.flatnonzero(state[:, 2] > 0.0)
+    crashed = np.zeros(len(state), dtype=bool)
+    if below.size == 0:
+        return crashed
+    s = state[below]
+    c = dcm_from_trig(euler_trig(s[:, 9], s[:, 10], s[:, 11]))
+    v_ned = np.stack([c[i][0] * s[:, 3] + c[i][1] * s[:, 4] + c[i][2] * s[:, 5]
+                      for i in range(3)], axis=1)
+    crashed[below] = v_ned[:, 2] > CRASH_SINK_RATE_FPS
+    v_ned[:, 2] = np.minimum(v_ned[:, 2], 0.0)
+    state[below, 2] = 0.0
+    state[below, 3:6] = rotate_ned_to_body(c, v_ned)
+    return crashed
+
+
 def _diverged(state: np.ndarray) -> np.ndarray:
+    """Non-finite state, bank or pitch beyond 80 deg, or below the ground (beyond
+    ``GROUND_TOLERANCE_FT``; standing on it, z = 0, is allowed)."""
     lim = np.deg2rad(80.0)
     return (~np.all(np.isfinite(state), axis=1) | (np.abs(state[:, 9]) > lim)
-            | (np.abs(state[:, 10]) > lim) | (state[:, 2] > 0.0))
+            | (np.abs(state[:, 10]) > lim) | (state[:, 2] > GROUND_TOLERANCE_FT))
 
 
 @dataclass
@@ -361,6 +401,7 @@ def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, 
         k4s, k4a = deriv(state + dt * k3s, act + dt * k3a)
         live.state = state + dt / 6.0 * (k1s + 2 * k2s + 2 * k3s + k4s)
         live.act = act + dt / 6.0 * (k1a + 2 * k2a + 2 * k3a + k4a)
+        diverged[live.rows] |= ground_contact(live.state)  # the floor at z = 0 (in place)
         if progress is not None:
             progress(1)
     return ChunkResult(out, diverged)

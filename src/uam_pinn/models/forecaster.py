@@ -1,0 +1,460 @@
+"""The forecaster: own-frame history features, a learned 0.1 s step composed exactly, sampled
+rollouts per ensemble member.
+
+Frames and units: states in the project's order (``data.schema.STATES``), NED ft, body ft/s,
+rad/s, rad (psi unwrapped). A *history* is measured states at 200 Hz, oldest first; the
+forecaster keeps a *buffer* of ``FeatureConfig.n_buffer`` states spaced ``history_step_s``
+apart, the last one the current state.
+
+Features (``buffer_features``), per buffered sample k, relative to the latest sample L:
+position R(-psi_L) (p_k - p_L) (horizontal rotation; z relative too), sin/cos(psi_k - psi_L),
+sin/cos of phi_k and theta_k, and u v w p q r as they are. Nothing absolute in x, y or psi, so
+a forecast is equivariant to shifts and heading rotations (up to float64 rounding).
+
+The network (``models.ensemble``: M members, mean + softplus-variance head) predicts the
+*local increment* over one step: R(-psi_L) (p' - p_L), then u v w p q r, phi theta and psi
+differences (``local_increment``). ``compose`` is its exact inverse: the position increment is
+rotated back with the exact rotation by the current psi and added. Inference runs in float64
+(a float64 copy of the trained float32 weights), so a 5 km shift changes the forecast by
+about 1e-10 ft rather than float32's 1e-3 ft.
+
+Rollouts: one path per member; each step adds the member's mean increment plus (optionally) a
+draw from its predicted variance, appends the new state to the buffer and drops the oldest.
+Horizons that are not whole steps are rounded up and interpolated linearly between the two
+neighbouring steps (step 0 is the measured state at the origin).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
+
+from uam_pinn.errors import UserError
+from uam_pinn.io import atomic_path, write_json
+from uam_pinn.models.ensemble import BatchedMLP, GaussianHead
+from uam_pinn.models.kinematic import Forecast, forecast_from_states
+from uam_pinn.models.options import Activation
+from uam_pinn.models.store import CONFIG, DIGEST_KEY, check_tensors, tensor_digest
+
+FORMAT = "forecaster-v1"
+WEIGHTS = "forecaster.safetensors"
+N_STATES = 12
+#: Features per buffered sample: 3 position, 2 heading, 4 roll/pitch, 6 body velocity/rate.
+PER_SAMPLE = 15
+#: Origins rolled out together (bounds memory: paths x origins x buffer).
+ORIGIN_CHUNK = 1024
+#: Smallest normalisation std: a constant feature (the latest sample's zero offset) maps to 0.
+MIN_STD = 1e-6
+
+
+class ForecastInputError(UserError, ValueError):
+    """A history, horizon list or buffer the forecaster cannot use (one line)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class FeatureConfig:
+    """History window and learned step (seconds). ``step_s`` must equal ``history_step_s``:
+    each predicted state is appended to the buffer at the buffer's own spacing."""
+
+    history_s: float = 1.0
+    history_step_s: float = 0.1
+    step_s: float = 0.1
+    dt_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        for name in ("history_s", "history_step_s", "step_s", "dt_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"FeatureConfig.{name} = {value!r}: must be a positive number")
+        if not _whole(self.history_step_s, self.dt_s):
+            raise ValueError(f"FeatureConfig.history_step_s = {self.history_step_s!r}: must be a "
+                             f"whole number of samples of dt_s ({self.dt_s:g} s)")
+        if not _whole(self.history_s, self.history_step_s):
+            raise ValueError(f"FeatureConfig.history_s = {self.history_s!r}: must be a whole "
+                             f"number of history_step_s ({self.history_step_s:g} s)")
+        if abs(self.step_s - self.history_step_s) > 1e-9:
+            raise ValueError(f"FeatureConfig.step_s = {self.step_s!r}: must equal history_step_s "
+                             f"({self.history_step_s:g} s), the buffer's spacing")
+
+    @property
+    def stride(self) -> int:
+        """Samples at ``dt_s`` between buffered states (= samples per learned step)."""
+        return round(self.history_step_s / self.dt_s)
+
+    @property
+    def n_buffer(self) -> int:
+        """States in the buffer (the history window's ends included)."""
+        return round(self.history_s / self.history_step_s) + 1
+
+    @property
+    def n_samples(self) -> int:
+        """Samples at ``dt_s`` a history must hold at least."""
+        return (self.n_buffer - 1) * self.stride + 1
+
+    @property
+    def n_features(self) -> int:
+        return self.n_buffer * PER_SAMPLE
+
+
+def _whole(value: float, unit: float) -> bool:
+    return abs(value / unit - round(value / unit)) < 1e-6 and round(value / unit) >= 1
+
+
+# --------------------------------------------------------------------------- frame algebra
+def buffer_features(buffer: torch.Tensor) -> torch.Tensor:
+    """Own-frame features (..., K * 15) of buffers (..., K, 12), latest state last."""
+    last = buffer[..., -1:, :]
+    psi_l = last[..., 11]
+    c, s = torch.cos(psi_l), torch.sin(psi_l)
+    dx = buffer[..., 0] - last[..., 0]
+    dy = buffer[..., 1] - last[..., 1]
+    dz = buffer[..., 2] - last[..., 2]
+    dpsi = buffer[..., 11] - psi_l
+    phi, theta = buffer[..., 9], buffer[..., 10]
+    per = torch.stack([c * dx + s * dy, -s * dx + c * dy, dz, torch.sin(dpsi), torch.cos(dpsi),
+                       torch.sin(phi), torch.cos(phi), torch.sin(theta), torch.cos(theta)], -1)
+    per = torch.cat([per, buffer[..., 3:9]], -1)
+    return per.flatten(-2)
+
+
+def local_increment(base: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
+    """Local-frame increment (..., 12) from states ``base`` to ``nxt`` (..., 12): position
+    difference rotated by -psi(base) horizontally, plain differences for the rest."""
+    psi = base[..., 11]
+    c, s = torch.cos(psi), torch.sin(psi)
+    d = nxt - base
+    return torch.cat([torch.stack([c * d[..., 0] + s * d[..., 1],
+                                   -s * d[..., 0] + c * d[..., 1]], -1), d[..., 2:]], -1)
+
+
+def compose(base: torch.Tensor, inc: torch.Tensor) -> torch.Tensor:
+    """The state after a local increment (exact inverse of ``local_increment``)."""
+    psi = base[..., 11]
+    c, s = torch.cos(psi), torch.sin(psi)
+    dxy = torch.stack([c * inc[..., 0] - s * inc[..., 1], s * inc[..., 0] + c * inc[..., 1]], -1)
+    return torch.cat([base[..., :2] + dxy, base[..., 2:] + inc[..., 2:]], -1)
+
+
+def subsample(history: np.ndarray | torch.Tensor, config: FeatureConfig):
+    """The buffer (..., K, 12) of a 200 Hz history (..., T, 12): its last sample and every
+    ``stride``-th before it, oldest first."""
+    n_t = history.shape[-2]
+    if n_t < config.n_samples:
+        raise ForecastInputError(f"history holds {n_t} samples; the forecaster needs at least "
+                                 f"{config.n_samples} ({config.history_s:g} s at "
+                                 f"{config.dt_s:g} s)")
+    idx = n_t - 1 - config.stride * np.arange(config.n_buffer - 1, -1, -1)
+    return history[..., idx, :]
+
+
+def features(history: np.ndarray, config: FeatureConfig = FeatureConfig()) -> np.ndarray:
+    """Own-frame features (N, F) of measured histories (N, T, 12) at ``config.dt_s``."""
+    hist = _check_history(history)[0]
+    return buffer_features(torch.from_numpy(subsample(hist, config))).numpy()
+
+
+# --------------------------------------------------------------------------- normalisation
+@dataclass(frozen=True)
+class FeatureNorm:
+    """Training statistics: features (F,) and local increments (12,), physical units."""
+
+    feat_mean: torch.Tensor
+    feat_std: torch.Tensor
+    inc_mean: torch.Tensor
+    inc_std: torch.Tensor
+
+    @classmethod
+    def fit(cls, feats: np.ndarray, incs: np.ndarray) -> FeatureNorm:
+        f, d = np.asarray(feats, np.float64), np.asarray(incs, np.float64)
+        return cls(*(torch.from_numpy(a) for a in (
+            f.mean(0), np.maximum(f.std(0), MIN_STD), d.mean(0), np.maximum(d.std(0), MIN_STD))))
+
+    def to(self, dtype: torch.dtype) -> FeatureNorm:
+        return FeatureNorm(*(getattr(self, k).to(dtype) for k in
+                             ("feat_mean", "feat_std", "inc_mean", "inc_std")))
+
+    def as_json(self) -> dict[str, list[float]]:
+        return {k: getattr(self, k).double().tolist() for k in
+                ("feat_mean", "feat_std", "inc_mean", "inc_std")}
+
+
+@dataclass(frozen=True, kw_only=True)
+class NetworkConfig:
+    """The ensemble's architecture; member i is initialised from ``seed + i``."""
+
+    members: int = 10
+    hidden: tuple[int, ...] = (128, 128)
+    activation: str = Activation.relu.value
+    seed: int = 0
+
+
+def build_head(feature: FeatureConfig, net: NetworkConfig) -> GaussianHead:
+    body = BatchedMLP(range(net.members), feature.n_features, net.hidden, 2 * N_STATES,
+                      Activation(net.activation), net.seed)
+    return GaussianHead(body, N_STATES)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class StateForecast:
+    """Full-state forecast of N origins at H horizons (physical units).
+
+    Attributes:
+        mean, var: (N, H, 12) mean and variance over the sample paths.
+        horizons_s: (H,) seconds after the origin.
+    """
+
+    mean: np.ndarray
+    var: np.ndarray
+    horizons_s: np.ndarray
+
+    @property
+    def forecast(self) -> Forecast:
+        return forecast_from_states(self.mean, self.var)
+
+
+@dataclass(frozen=True)
+class ForecastResult:
+    """``Forecaster.forecast``: each (N, H, 12), or (H, 12) for a (T, 12) history.
+
+    Each member runs S sampled paths (aleatoric draws at every step). By the law of total
+    variance over all M x S paths: ``aleatoric_var`` = mean over members of the variance within
+    a member's S paths, ``epistemic_var`` = variance over members of their S-path means,
+    ``total_var`` = their sum = the variance over all paths, ``mean`` = the mean of all paths
+    (population variances). With finite S the epistemic part carries about aleatoric / S of
+    sampling noise and the aleatoric part is low by a factor (S - 1) / S.
+    """
+
+    mean: np.ndarray
+    epistemic_var: np.ndarray
+    aleatoric_var: np.ndarray
+    total_var: np.ndarray
+    horizons_s: np.ndarray
+
+    def as_forecast(self) -> Forecast:
+        """The protocol's ``Forecast`` (needs the (N, H, 12) form)."""
+        return forecast_from_states(self.mean, self.total_var, self.epistemic_var,
+                                    self.aleatoric_var)
+
+
+# --------------------------------------------------------------------------- the forecaster
+class Forecaster:
+    """A trained forecaster: feature config, ensemble head and normalisation (immutable once
+    built; inference uses a float64 copy of the weights made on first use)."""
+
+    def __init__(self, feature: FeatureConfig, net: NetworkConfig, head: GaussianHead,
+                 norm: FeatureNorm, info: dict | None = None) -> None:
+        self.feature, self.net, self.head, self.norm = feature, net, head, norm
+        self.info = dict(info or {})
+        self._head64: GaussianHead | None = None
+        self._norm64 = norm.to(torch.float64)
+
+    @property
+    def n_members(self) -> int:
+        return self.net.members
+
+    def _inference_head(self) -> GaussianHead:
+        if self._head64 is None:
+            self._head64 = copy.deepcopy(self.head).double().eval()
+        return self._head64
+
+    @torch.no_grad()
+    def increment(self, buffer: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-member local increments of buffers (M, N, K, 12) or (N, K, 12), float64:
+        (mean, var), each (M, N, 12), physical units."""
+        buffer = torch.as_tensor(buffer, dtype=torch.float64)
+        nrm = self._norm64
+        x = (buffer_features(buffer) - nrm.feat_mean) / nrm.feat_std
+        mean, var = self._inference_head()(x)
+        return mean * nrm.inc_std + nrm.inc_mean, var * nrm.inc_std ** 2
+
+    @torch.no_grad()
+    def step(self, buffer: np.ndarray | torch.Tensor, noise: torch.Tensor | None = None
+             ) -> torch.Tensor:
+        """Next states (M, N, 12) of buffers (M, N, K, 12) or (N, K, 12): each member's mean
+        increment plus ``noise`` (standard normal, (M, N, 12)) scaled by its predicted sigma."""
+        buffer = torch.as_tensor(buffer, dtype=torch.float64)
+        if buffer.shape[-2:] != (self.feature.n_buffer, N_STATES):
+            raise ForecastInputError(f"buffer must be (..., {self.feature.n_buffer}, 12), got "
+                                     f"{tuple(buffer.shape)}")
+        mean, var = self.increment(buffer)
+        if noise is not None:
+            mean = mean + noise * var.sqrt()
+        if buffer.dim() == 3:
+            buffer = buffer.unsqueeze(0).expand(self.n_members, -1, -1, -1)
+        return compose(buffer[..., -1, :], mean)
+
+    def _paths(self, history: np.ndarray, horizons_s: np.ndarray, rng: np.random.Generator | None,
+               samples_per_member: int) -> np.ndarray:
+        """Sample paths (P, N, H, 12), P = members x samples_per_member; ``rng`` None: mean
+        increments only (one deterministic path per member)."""
+        steps = horizons_s / self.feature.step_s
+        n_steps = int(np.ceil(steps.max() - 1e-9))
+        lo = np.clip(np.floor(steps + 1e-9).astype(int), 0, n_steps)
+        hi = np.clip(np.ceil(steps - 1e-9).astype(int), 0, n_steps)
+        frac = (steps - lo)[:, None]
+        keep = sorted(set(lo.tolist()) | set(hi.tolist()))  # only these steps are stored
+        where = {k: i for i, k in enumerate(keep)}
+        reps = samples_per_member if rng is not None else 1
+        m = self.n_members
+        out = []
+        for start in range(0, history.shape[0], ORIGIN_CHUNK):
+            buffer = torch.from_numpy(subsample(history[start:start + ORIGIN_CHUNK], self.feature))
+            n = buffer.shape[0]
+            buf = buffer.unsqueeze(0).expand(m * reps, -1, -1, -1).reshape(m, reps * n, -1, N_STATES)
+            kept = [buf[..., -1, :]] if 0 in where else []
+            for k in range(1, n_steps + 1):
+                noise = None if rng is None else torch.from_numpy(
+                    rng.standard_normal((m, reps * n, N_STATES)))
+                nxt = self.step(buf, noise)
+                buf = torch.cat([buf[..., 1:, :], nxt.unsqueeze(-2)], -2)
+                if k in where:
+                    kept.append(nxt)
+            traj = torch.stack(kept, -2).reshape(m * reps, n, len(keep), N_STATES).numpy()
+            li, hi_ = [where[k] for k in lo], [where[k] for k in hi]
+            out.append(traj[:, :, li] * (1.0 - frac) + traj[:, :, hi_] * frac)
+        return np.concatenate(out, axis=1)
+
+    def rollout(self, history: np.ndarray, horizons_s: Sequence[float],
+                rng: np.random.Generator | None = None, sample_aleatoric: bool = True,
+                samples_per_member: int = 1) -> StateForecast:
+        """Forecast (N, H, 12) from measured histories (N, T, 12) at 200 Hz: mean and variance
+        over one path per member (x ``samples_per_member`` with aleatoric draws; ``rng`` None
+        with ``sample_aleatoric`` means ``default_rng(0)``). ``.forecast`` is the protocol's
+        ``Forecast``."""
+        hist, _ = _check_history(history)
+        hz = _check_horizons(horizons_s)
+        if sample_aleatoric and rng is None:
+            rng = np.random.default_rng(0)
+        paths = self._paths(hist, hz, rng if sample_aleatoric else None, samples_per_member)
+        return StateForecast(paths.mean(0), paths.var(0), hz)
+
+    def forecast(self, history: np.ndarray, horizons_s: Sequence[float], flight_plan=None, *,
+                 seed: int = 0, samples_per_member: int = 4) -> ForecastResult:
+        """Mean and variances at each horizon of measured histories (N, T, 12) or (T, 12) at
+        200 Hz, oldest first, physical units (see ``ForecastResult``). Seeded: the same call
+        gives the same answer."""
+        if flight_plan is not None:
+            raise ForecastInputError("flight_plan: this forecaster was trained without the "
+                                     "flight plan; pass flight_plan=None")
+        hist, single = _check_history(history)
+        hz = _check_horizons(horizons_s)
+        if not (isinstance(samples_per_member, int) and samples_per_member >= 2):
+            raise ForecastInputError(f"samples_per_member = {samples_per_member!r}: must be an "
+                                     "integer >= 2 (the aleatoric part is the spread within "
+                                     "a member's paths)")
+        paths = self._paths(hist, hz, np.random.default_rng(seed), samples_per_member)
+        paths = paths.reshape(self.n_members, samples_per_member, *paths.shape[1:])
+        member_mean = paths.mean(1)
+        ale, epi = paths.var(1).mean(0), member_mean.var(0)
+        out = [member_mean.mean(0), epi, ale, epi + ale]
+        if single:
+            out = [a[0] for a in out]
+        return ForecastResult(*out, horizons_s=hz)
+
+
+def _check_history(history) -> tuple[np.ndarray, bool]:
+    """(N, T, 12) float64 of a (N, T, 12) or (T, 12) history, and whether it was (T, 12)."""
+    try:
+        arr = np.asarray(history, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ForecastInputError("history must be a numeric array (N, T, 12) or (T, 12)") from None
+    if arr.ndim not in (2, 3) or arr.shape[-1] != N_STATES:
+        raise ForecastInputError(f"history must be (N, T, 12) or (T, 12), got {arr.shape}")
+    if arr.size == 0:
+        raise ForecastInputError(f"history is empty (shape {arr.shape})")
+    if not np.isfinite(arr).all():
+        raise ForecastInputError(f"history holds {int((~np.isfinite(arr)).sum())} NaN/inf "
+                                 "value(s); every state must be finite")
+    return (arr[None] if arr.ndim == 2 else arr), arr.ndim == 2
+
+
+def _check_horizons(horizons_s) -> np.ndarray:
+    try:
+        hz = np.asarray(horizons_s, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ForecastInputError(f"horizons_s must be positive seconds, got {horizons_s!r}") from None
+    if hz.ndim != 1 or hz.size == 0 or not np.isfinite(hz).all() or (hz <= 0).any():
+        raise ForecastInputError(f"horizons_s must be a non-empty list of positive seconds, got "
+                                 f"{np.array2string(hz, threshold=8)}")
+    return hz
+
+
+# --------------------------------------------------------------------------- files
+def save_forecaster(directory: str | Path, forecaster: Forecaster) -> Path:
+    """Write ``forecaster.safetensors`` (weights, tensor digest in its metadata) and
+    ``config.json`` (format ``forecaster-v1``, configs, normalisation, training info)."""
+    directory = Path(directory)
+    tensors = {k: v.detach().cpu().contiguous()
+               for k, v in forecaster.head.body.state_dict().items()}
+    dest = directory / WEIGHTS
+    with atomic_path(dest, suffix=".safetensors") as tmp:
+        save_file(tensors, str(tmp), metadata={DIGEST_KEY: tensor_digest(tensors)})
+    write_json(directory / CONFIG, {
+        "format": FORMAT,
+        "feature": asdict(forecaster.feature),
+        "network": {**asdict(forecaster.net), "hidden": list(forecaster.net.hidden)},
+        "member_seeds": [forecaster.net.seed + i for i in range(forecaster.net.members)],
+        "normalisation": forecaster.norm.as_json(),
+        "info": forecaster.info,
+    })
+    return directory
+
+
+def load_forecaster(path: str | Path) -> Forecaster:
+    """Rebuild a forecaster from its folder (no pickle).
+
+    Raises:
+        ValueError: missing or corrupt files, another model format, or tensors that do not
+            match the config (one line naming the file).
+    """
+    directory = Path(path)
+    cfg_path = directory / CONFIG
+    try:
+        config = json.loads(cfg_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{cfg_path}: forecaster config not found") from None
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise ValueError(f"{cfg_path}: not valid JSON") from None
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        fmt = config.get("format") if isinstance(config, dict) else None
+        raise ValueError(f"{cfg_path}: format {fmt!r}, expected {FORMAT!r}")
+    try:
+        feature = FeatureConfig(**config["feature"])
+        net = NetworkConfig(**{**config["network"], "hidden": tuple(config["network"]["hidden"])})
+        stats = config["normalisation"]
+        norm = FeatureNorm(*(torch.tensor(stats[k], dtype=torch.float64) for k in
+                             ("feat_mean", "feat_std", "inc_mean", "inc_std")))
+        if norm.feat_mean.shape != (feature.n_features,) or norm.inc_mean.shape != (N_STATES,):
+            raise ValueError("normalisation statistics do not match the feature config")
+        head = build_head(feature, net)
+    except KeyError as err:
+        raise ValueError(f"{cfg_path}: missing key {err}; not a complete {FORMAT!r} config") from None
+    except (TypeError, ValueError, RuntimeError) as err:
+        msg = (str(err).splitlines() or [type(err).__name__])[0][:160]
+        raise ValueError(f"{cfg_path}: invalid forecaster config ({msg})") from None
+    wpath = directory / WEIGHTS
+    try:
+        tensors = load_file(str(wpath))
+        with safe_open(str(wpath), framework="pt") as handle:
+            meta = handle.metadata() or {}
+    except (FileNotFoundError, SafetensorError, OSError) as err:
+        raise ValueError(f"{wpath}: cannot read weights ({err})") from None
+    expected = head.body.state_dict()
+    if set(tensors) != set(expected) or any(
+            tuple(tensors[k].shape) != tuple(v.shape) for k, v in expected.items()):
+        raise ValueError(f"{wpath}: tensors do not match the config's architecture "
+                         f"({net.members} members, hidden {list(net.hidden)})")
+    check_tensors(wpath, tensors, meta.get(DIGEST_KEY))
+    head.body.load_state_dict(tensors)
+    head.eval()
+    return Forecaster(feature, net, head, norm, config.get("info"))

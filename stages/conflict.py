@@ -1,0 +1,110 @@
+"""DVC stage `conflict`: P(loss of separation) from every forecaster, scored on encounters.
+
+    python stages/conflict.py --params params.yaml --encounters-dir data/encounters
+        --models-dir models --out-dir reports
+
+Fits constant velocity's Gaussian spread and tunes the IMM on the validation encounters, then
+forecasts both aircraft of every scored pair (CV + spread, IMM, and the one-step models named in
+``conflict.models``, rolled out), turns each pair's forecasts into P(LoS) per separation minimum
+and scores them against the realised outcomes. Writes reports/metrics/conflict.json,
+reports/tables/conflict.{md,csv} and reports/figures/extra_conflict_reliability.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from uam_pinn import io
+from uam_pinn.conflict import evaluate as cf
+from uam_pinn.reporting import conflict as report
+from uam_pinn.models.loading import load_predictor
+from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline.params import load_params
+from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.sim.encounters import EncounterSet
+
+
+def _load(directory: Path, prefix: str) -> EncounterSet:
+    es = EncounterSet.from_frames(pd.read_parquet(directory / f"{prefix}encounters.parquet"),
+                                  pd.read_parquet(directory / f"{prefix}pairs.parquet"))
+    keep = ~es.pairs["diverged"].to_numpy(bool)
+    return es, keep
+
+
+def _flat(a: np.ndarray) -> np.ndarray:
+    return a.reshape(-1, *a.shape[2:])  # (P, 2, ...) -> (2P, ...), pair-major
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--params", required=True, type=Path)
+    ap.add_argument("--encounters-dir", required=True, type=Path)
+    ap.add_argument("--models-dir", required=True, type=Path)
+    ap.add_argument("--out-dir", required=True, type=Path)
+    args = ap.parse_args(argv)
+    params = load_params(args.params)
+    e, c = params.encounters, params.conflict
+    settings = cf.ConflictSettings(
+        horizon_s=e.horizon_s, step_s=c.step_s, dt_s=params.base.dt_s, history_s=e.history_s,
+        fit_window_s=c.fit_window_s, separation=tuple((s.h_ft, s.v_ft) for s in e.separation),
+        n_samples=c.n_samples, band=c.band, n_bins=c.n_bins, detection=c.detection,
+        min_bin_count=c.min_bin_count, n_paths=c.n_paths, imm_tune=c.imm_tune,
+        seed=params.base.seed)
+    # Everything that can be refused is checked before any output is written.
+    models = {name: load_predictor(args.models_dir / name) for name in c.models}
+    test, keep = _load(args.encounters_dir, "")
+    val, val_keep = _load(args.encounters_dir, "val_")
+    with tracking.stage_run("conflict", {"base": params.base, "encounters": e, "conflict": c},
+                            required=params.tracking.required) as run:
+        t0 = time.perf_counter()
+        vh = _flat(val.history[val_keep])
+        vt = _flat(cf.truth_at(val.t_future, val.future_true[val_keep], settings.horizons_s))
+        spread, imm_cfg, chosen = cf.fit_baselines(vh, vt, settings)
+        hist = _flat(test.history[keep])
+        t_fc = {}
+        t1 = time.perf_counter()
+        forecasts = cf.forecast_baselines(hist, spread, imm_cfg, settings)
+        t_fc["baselines"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        forecasts.update(cf.forecast_models(hist, models, settings))
+        t_fc["models"] = time.perf_counter() - t1
+        outcomes = {lv: test.outcome(*sep)[keep]
+                    for lv, sep in zip(test.level_names, test.separation)}
+        res = cf.score(forecasts, outcomes, settings, origins=hist[:, -1, 0:3])
+        cv = res["models"]["constant_velocity"]
+        for name, levels in res["models"].items():
+            for lv, s in levels.items():
+                s["brier_vs_cv"] = s["brier"] / cv[lv]["brier"] if cv[lv]["brier"] else None
+        summary = {"n_pairs": int(keep.sum()), "n_diverged": int((~keep).sum()),
+                   "models": res["models"], "chosen": chosen,
+                   "seconds": {"forecast": t_fc, "probability": res["seconds"],
+                               "total": time.perf_counter() - t0},
+                   "settings": {"horizon_s": settings.horizon_s, "step_s": settings.step_s,
+                                "n_samples": settings.n_samples,
+                                "separation": [list(s) for s in settings.separation]}}
+        report.write_outputs(summary, args.out_dir)
+        io.write_json(args.out_dir / "metrics" / "conflict.json", summary)
+        run.log_metrics(headline(summary))
+        for sub in ("tables/conflict.md", "figures/extra_conflict_reliability.png"):
+            run.log_artifact(args.out_dir / sub)
+    return 0
+
+
+def headline(summary: dict) -> dict[str, float]:
+    out = {}
+    for name, levels in summary["models"].items():
+        for lv, s in levels.items():
+            for key in ("brier", "log_score", "roc_auc", "max_reliability_gap"):
+                if s.get(key) is not None:
+                    out[f"{name}/{lv}/{key}"] = float(s[key])
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main))
