@@ -84,8 +84,9 @@ train:                      # paper Table 2
   epochs: 100
   lr: 0.005                 # Table 2's best value; the paper's text says 1e-5
   batch_size: 256
-  stride: 100               # one pair every 100 samples (0.5 s): 31,960 pairs/epoch from 799 training
-                            # segments; 50 members x 100 epochs took 13.2 min on the 2-core CPU
+  stride: 200               # one pair every 200 samples (1 s): ~14,000 pairs/epoch from 699 training
+                            # segments (stride 100 took 10.6 + 8.8 min for the PINN and its physics-free
+                            # twin: over the 30-minute budget once the forecast stages were added)
   n_segments: 1000          # training segments used (Table 1 uses 50 and 1000)
   device: auto              # auto: CUDA when available, else CPU
   threads: 0                # torch threads per shard process (0 = cores / workers)
@@ -100,7 +101,8 @@ baselines:                  # the networks reuse model / train / ensemble (same 
 
 evaluate:
   stride: 10                # one-step metrics on every 10th pair of each test/OOD segment (0.05 s)
-  rollout_segments: 0       # test/OOD segments rolled out over their whole 20 s; 0 = all
+  rollout_segments: 60      # test/OOD segments rolled out over their whole 20 s (figures, extra_rollout);
+                            # 0 = all. The forecast stage scores every segment at every horizon.
   rollout_horizons_s: [0.1, 1.0, 5.0, 10.0, 20.0]
   coverage_levels: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
 
@@ -129,13 +131,15 @@ forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1
   threads: 0                # torch threads (0 = torch default)
 
 forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
-  origin_step_s: 0.5        # a forecast origin every 0.5 s of each test / OOD segment ...
+  origin_step_s: 2.0        # a forecast origin every 2 s of each test / OOD segment (0.5 s: the two
+                            # 50-member 5 ms ensembles alone took ~21 min to roll out; see README) ...
   history_s: 2.0            # ... once 2 s of measured history exist
   horizons_s: [0.5, 1.0, 2.0, 5.0, 10.0, 15.0]   # a horizon is scored where the segment holds its truth
   fit_window_s: 1.0         # kinematic baselines: least-squares fit over the last 1 s of positions
   imm_rate_hz: 20.0         # IMM Kalman update rate (the 200 Hz history is subsampled)
   imm_tune_origins: 2000    # validation origins the IMM noise grid search sees
-  n_paths: 8                # sample paths of a single probabilistic model (GMR); ensembles: one per member
+  n_paths: 2                # sample paths of a single probabilistic model (GMR: 21 ms per step at 8 paths);
+                            # ensembles: one path per member
   n_boot: 1000              # paired bootstrap resamples (over segments) per interval
 
 encounters:                 # pairs of aircraft flown towards each other (stage encounters)
