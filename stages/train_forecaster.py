@@ -57,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         save_forecaster(args.out_dir, forecaster)
         rows = info["history"]
         io.write_text(args.reports_dir / "plots" / "forecaster_loss.csv",
-                      pd.DataFrame(rows).to_csv(index=False))
+                      pd.DataFrame(rows).drop(columns=["epoch_s"], errors="ignore")
+                      .to_csv(index=False))  # no wall clock: the same bytes every run
         last = rows[info["best_epoch"] - 1] if info["best_epoch"] else rows[-1]
         metrics = {"best_epoch": info["best_epoch"], "epochs_run": info["epochs_run"],
                    "best_val_nll": info["best_val_nll"], "val_mse": last["val_mse"],

@@ -292,13 +292,13 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
         server.wait(timeout=30)
 
 
-def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(smoke: dict[str, Any],
+def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(make_pipeline_copy,
                                                              tmp_path: Path) -> None:
-    """The README's sharing commands: a directory remote, `dvc push` of the smoke pipeline's
-    outputs, a fresh `git clone` and `dvc pull` there, after which `dvc status` is clean
-    without recomputing anything (no stage runs: the lock's outputs are in place)."""
-    _ok(smoke["repro"])
-    root, env = smoke["root"], smoke["env"]
+    """The README's sharing commands: a directory remote, `dvc push` of a clean smoke
+    pipeline's outputs, a fresh `git clone` and `dvc pull` there, after which `dvc status` is
+    clean without recomputing anything (no stage runs: the lock's outputs are in place)."""
+    root, env = make_pipeline_copy("remote")
+    _ok(_run(["dvc", "repro"], root, env, timeout=900))
     store = tmp_path / "dvc-store"
     git = ["git", "-c", "commit.gpgsign=false"]
     _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], root, env))

@@ -77,6 +77,8 @@ def _split(n: int, seed: int) -> pd.DataFrame:
     df = segments_frame(n, SEG_LEN, seed=seed)
     df.insert(1, "t", np.tile(np.arange(SEG_LEN) * DT, n))
     df.insert(2, "regime", np.array(["hover", "transition", "cruise"])[df["segment_id"] % 3])
+    for state in STATES:  # the noise-free truth that evaluation scores against
+        df[f"{state}_true"] = df[state]
     return df
 
 

@@ -243,6 +243,21 @@ def test_labels_and_category_quotas(base: StageResult) -> None:
     assert ((g[flagged] >= 0) & (g[flagged] < len(STATES))).all()
 
 
+def _touches_ground(g: pd.DataFrame) -> bool:
+    """A take-off or landing segment: it stands on the ground (z = 0) at some sample."""
+    return bool((g.z_true > -1e-6).any())
+
+
+def test_ground_segments_exist_and_stand_on_the_floor(base: StageResult) -> None:
+    """The tiny data hold take-off / landing hover segments (fraction 0.3): they reach z = 0
+    and never go below it, and only hover segments do."""
+    df = base.segments()
+    ground = [sid for sid, g in df.groupby("segment_id") if _touches_ground(g)]
+    assert ground, "no take-off or landing segment in the tiny data"
+    assert set(df[df.segment_id.isin(ground)].regime) == {"hover"}
+    assert df.z_true.max() <= 0.0
+
+
 def test_recorded_states_integrate_their_derivatives(base: StageResult) -> None:
     """Noise goes on the states only ("derivatives stay exact"), so the trapezoid integral
     of each stored derivative follows the stored state to within the sensor noise."""
@@ -251,6 +266,8 @@ def test_recorded_states_integrate_their_derivatives(base: StageResult) -> None:
                                            ("phi", ("phi", "theta", "psi"))) for s in group}
     for df in (base.segments(), base.ood()):
         for _, g in df.groupby("segment_id"):
+            if _touches_ground(g):
+                continue  # the ground floor acts after a step, outside the derivative
             clean = ~g.injected_glitch.to_numpy()
             for s in STATES:
                 f, y = g[f"{s}_dot"].to_numpy(), g[s].to_numpy()
@@ -283,6 +300,8 @@ def test_measured_is_truth_plus_noise_plus_glitches(base: StageResult) -> None:
             other = glitch & (which != j)  # a glitch on another state leaves this one noisy only
             assert np.all(np.abs(diff[other]) < 6 * sigma[s]), s
         for _, g in df.groupby("segment_id"):
+            if _touches_ground(g):
+                continue  # the ground floor acts after a step, outside the derivative
             for s in ("x", "u", "q", "psi"):
                 f, y = g[f"{s}_dot"].to_numpy(), g[f"{s}_true"].to_numpy()
                 # Trapezoid error per step (turbulence and lags are held per step, so it is
@@ -335,7 +354,11 @@ def test_units_and_frames_are_consistent(base: StageResult) -> None:
         wind_noise = 6 * np.linalg.norm(wind_ned, axis=1) * SIGMA["phi"] * np.sqrt(3)
         err = np.abs(np.linalg.norm(air, axis=1) - df.airspeed.to_numpy())
         assert (err < 6 * SIGMA["u"] * np.sqrt(3) + wind_noise + 1e-6).all(), err.max()
-        assert (df.z < 0).all()  # NED: airborne means z < 0
+        # NED: airborne means z < 0; a take-off or landing stands on the ground (z_true = 0,
+        # the floor) and its measured z carries sensor noise there
+        assert (df.z_true <= 0).all()
+        on_ground = df.z_true > -1e-9
+        assert (df.z[~on_ground & (df.z_true < -1.0)] < 0).all()
         assert (np.abs(df.phi) < np.deg2rad(80)).all() and (np.abs(df.theta) < np.deg2rad(80)).all()
         assert (np.abs(df.alpha) <= np.pi).all() and (np.abs(df.beta) <= np.pi / 2).all()
 

@@ -278,6 +278,8 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
             "epochs_run": len(history), "n_train_sequences": len(tr),
             "n_val_sequences": len(va), "sequences_per_s": n_seen / max(t_train, 1e-9),
             "train_s": time.perf_counter() - t_start, "threads": torch.get_num_threads()}
-    summary = {k: v for k, v in info.items() if k != "history"}
+    # The model file keeps no wall-clock values: two runs must write the same bytes.
+    summary = {k: v for k, v in info.items()
+               if k not in ("history", "sequences_per_s", "train_s", "threads")}
     return Forecaster(feature, net, head, norm, {"training": summary}), info
 
