@@ -303,7 +303,8 @@ def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(make_pipeline_copy,
     git = ["git", "-c", "commit.gpgsign=false"]
     _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], root, env))
     _ok(_run(git + ["checkout", "-q", "-b", "shared-results"], root, env))
-    _ok(_run(git + ["add", "dvc.lock", ".dvc/config"], root, env))
+    # as in the repository: dvc.lock and the small report files (cache: false) in git
+    _ok(_run(git + ["add", "dvc.lock", ".dvc/config", "reports"], root, env))
     _ok(_run(git + ["commit", "-q", "-m", "results"], root, env))
     _ok(_run(["dvc", "push"], root, env))
     assert any(store.rglob("*")), "nothing pushed"
