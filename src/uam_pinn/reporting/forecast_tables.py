@@ -134,20 +134,3 @@ def figure(summary: dict, path: Path) -> None:
     fig.tight_layout()
     io.save_figure(fig, path, dpi=110)
     plt.close(fig)
-
-
-def write_outputs(summary: dict, reports: Path) -> list[Path]:
-    """forecast tables (test, OOD, claims), the wide plot CSV and the figure."""
-    written = []
-    for split in summary["splits"]:
-        suffix = "" if split == "test" else f"_{split}"
-        md = reports / "tables" / f"forecast{suffix}.md"
-        io.write_text(md, f"# Forecast protocol, {split} split (vs the truth)\n\n"
-                      + forecast_table(summary, split) + "\n\n## Differences and verdicts\n\n"
-                      + claims_table(summary, split) + "\n")
-        csv = reports / "plots" / f"forecast_error_vs_horizon{suffix}.csv"
-        io.write_text(csv, wide_csv(summary, split))
-        written += [md, csv]
-    fig = reports / "figures" / "extra_forecast_error_vs_horizon.png"
-    figure(summary, fig)
-    return written + [fig]
