@@ -253,6 +253,7 @@ def test_negative_count_raises(key: str, value: int) -> None:
 @pytest.mark.parametrize(("key", "value"), [
     ("simulate.n_segments", 0), ("simulate.chunk_size", 0), ("simulate.workers", 0),
     ("base.seed", 2**32), ("base.dt_s", 0.0), ("base.dt_s", -0.005),
+    ("base.dt_s", 5e-324), ("base.dt_s", 5e-5),
     ("simulate.run_duration_s", 0.0), ("simulate.run_duration_s", -5.0),
     ("simulate.segment_duration_s", 0.0), ("simulate.segment_duration_s", -1.0),
     ("simulate.glitches.rate", -0.1), ("simulate.glitches.magnitude_sigma", 0.0),

@@ -172,7 +172,9 @@ class BaseParams(_Section):
     """Settings shared by every stage."""
 
     seed: Annotated[int, Field(ge=0, lt=2**32)] = 42
-    dt_s: Annotated[float, Field(gt=0.0, le=0.05)] = 0.005
+    # 0.1 ms to 50 ms: a finer step than 10 kHz only makes the runs longer (and a denormal one
+    # overflows the step counts), a coarser one than 20 Hz no longer resolves the attitude loop.
+    dt_s: Annotated[float, Field(ge=1e-4, le=0.05)] = 0.005
 
 
 class SimulateParams(_Section):
