@@ -74,7 +74,6 @@ def fresh_clone(smoke: dict[str, Any], tmp_path_factory, subprocess_env) -> dict
     return {"root": clone, "env": env, "repro": repro}
 
 
-@pytest.mark.xfail(strict=False, reason="known regression of 2026-12-16: the physics-free and standard-NN shards (and train_pinn under Ray) no longer come out byte-identical between two runs; cause not found yet (see the session note); the checks stay and report it")
 def test_fresh_clone_repro_skips_the_evaluation_and_restores_its_runs(
         fresh_clone: dict[str, Any]) -> None:
     out = _ok(fresh_clone["repro"])

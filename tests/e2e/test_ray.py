@@ -58,7 +58,6 @@ def test_simulate_on_ray_writes_the_same_bytes_as_local(runs: dict[str, Any]) ->
     assert "Started a local Ray instance" in runs["simulate_log"]
 
 
-@pytest.mark.xfail(strict=False, reason="known regression of 2026-12-16: the physics-free and standard-NN shards (and train_pinn under Ray) no longer come out byte-identical between two runs; cause not found yet (see the session note); the checks stay and report it")
 def test_train_pinn_on_ray_gives_the_same_weights_as_local(runs: dict[str, Any]) -> None:
     snap = runs["smoke"]["snapshot"]["md5"]
     local = sorted(k for k in snap if k.startswith("models/pinn/shard_"))

@@ -269,7 +269,6 @@ def _second(started: dict[str, Any]) -> dict[str, Any]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(580)
-@pytest.mark.xfail(strict=False, reason="known regression of 2026-12-16: the physics-free and standard-NN shards (and train_pinn under Ray) no longer come out byte-identical between two runs; cause not found yet (see the session note); the checks stay and report it")
 def test_two_clean_pipelines_give_the_same_bytes(second_started, smoke) -> None:
     """Every output in dvc.lock of a second clean pipeline has the md5 of the first one's,
     except files holding timing values, which must be equal once those are removed; under
@@ -289,7 +288,9 @@ def test_two_clean_pipelines_give_the_same_bytes(second_started, smoke) -> None:
     in the smoke params), every seed derives from base.seed and no nondeterministic kernel is
     involved on CPU, so no numeric tolerance is used.
     (This test found that ``models/baselines/gmr/config.json`` stored the GMR's
-    ``fit_time_s``, so the ``models/baselines`` hash changed from run to run; fixed in gmr.py.)
+    ``fit_time_s``, so the ``models/baselines`` hash changed from run to run; fixed in gmr.py.
+    It also found that safetensors writes the metadata keys in a random order, so one shard of
+    two identical trainings differed about half the time; fixed by ``store.save_tensors``.)
     """
     second = _second(second_started)
     _ok(smoke["repro"])
@@ -533,7 +534,6 @@ def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[s
 
 @pytest.mark.slow
 @pytest.mark.timeout(580)
-@pytest.mark.xfail(strict=False, reason="known regression of 2026-12-16: the physics-free and standard-NN shards (and train_pinn under Ray) no longer come out byte-identical between two runs; cause not found yet (see the session note); the checks stay and report it")
 def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
         make_pipeline_copy, smoke) -> None:
     """In one clean copy, ``dvc repro`` is SIGKILLed (whole process group) once while each stage

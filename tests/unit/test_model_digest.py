@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from uam_pinn.data.schema import STATES
@@ -117,3 +118,35 @@ def test_cli_refuses_a_corrupt_model_with_one_line_and_writes_nothing(tmp_path: 
     assert rc == 2
     assert len(err) == 1 and err[0].startswith("error: ") and "shard_000" in err[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == listing
+
+
+def test_same_tensors_and_metadata_give_the_same_bytes(tmp_path: Path) -> None:
+    """The library alone writes the metadata keys in a random order per call (safetensors
+    issue #584: two shard files of one training run differed), so the project's writer must
+    give one byte string for one content, whatever the dict order, and stay readable."""
+    tensors = {"b": torch.arange(6, dtype=torch.float32).reshape(2, 3),
+               "a": torch.ones(4, dtype=torch.float64)}
+    meta = {f"key_{i}": str(i) for i in range(8)}
+    digests = set()
+    for i in range(12):
+        order = sorted(meta) if i % 2 else sorted(meta, reverse=True)
+        path = store.save_tensors(tmp_path / f"f{i}.safetensors", tensors,
+                                  {k: meta[k] for k in order})
+        digests.add(store.sha256_file(path))
+    assert len(digests) == 1
+    back = load_file(str(path))
+    assert set(back) == {"a", "b"} and all(torch.equal(back[k], tensors[k]) for k in tensors)
+    with safe_open(str(path), framework="pt") as handle:
+        assert handle.metadata() == meta
+    size = struct.unpack("<Q", path.read_bytes()[:8])[0]
+    assert size % 8 == 0
+    header = json.loads(path.read_bytes()[8:8 + size])
+    assert list(header["__metadata__"]) == sorted(meta)
+
+
+def test_two_saves_of_one_ensemble_are_byte_identical(tmp_path: Path) -> None:
+    """The shard writer (member ids and digest in the metadata) is deterministic."""
+    one, two = _save(tmp_path / "one"), _save(tmp_path / "two")
+    for shard in range(len(SHARDS)):
+        assert store.sha256_file(store.shard_file(one, shard)) == \
+            store.sha256_file(store.shard_file(two, shard))

@@ -36,14 +36,14 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from uam_pinn.errors import UserError
-from uam_pinn.io import atomic_path, write_json
+from uam_pinn.io import write_json
 from uam_pinn.models.ensemble import BatchedMLP, GaussianHead
 from uam_pinn.models.kinematic import Forecast, forecast_from_states
 from uam_pinn.models.options import Activation
-from uam_pinn.models.store import CONFIG, DIGEST_KEY, check_tensors, tensor_digest
+from uam_pinn.models.store import CONFIG, DIGEST_KEY, check_tensors, save_tensors, tensor_digest
 
 FORMAT = "forecaster-v1"
 WEIGHTS = "forecaster.safetensors"
@@ -396,9 +396,7 @@ def save_forecaster(directory: str | Path, forecaster: Forecaster) -> Path:
     directory = Path(directory)
     tensors = {k: v.detach().cpu().contiguous()
                for k, v in forecaster.head.body.state_dict().items()}
-    dest = directory / WEIGHTS
-    with atomic_path(dest, suffix=".safetensors") as tmp:
-        save_file(tensors, str(tmp), metadata={DIGEST_KEY: tensor_digest(tensors)})
+    save_tensors(directory / WEIGHTS, tensors, {DIGEST_KEY: tensor_digest(tensors)})
     write_json(directory / CONFIG, {
         "format": FORMAT,
         "feature": asdict(forecaster.feature),

@@ -8,6 +8,9 @@ Each shard's safetensors metadata holds ``tensors_sha256``, a digest of its tens
 dtypes, shapes and bytes; :func:`tensor_digest`). Loading recomputes it and refuses a shard
 whose tensors changed (a flipped byte), a shard without one (written before the digest
 existed: retrain) and a shard holding NaN/inf weights, each with one line naming the file.
+
+Files are written by :func:`save_tensors`, whose bytes depend on the tensors and metadata
+only (the library alone writes the metadata keys in a random order).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from uam_pinn.io import atomic_path, write_json
 from uam_pinn.models.config import ModelConfig, build_predictor
@@ -53,10 +56,7 @@ def save_shard(directory: Path, shard: int, predictor: StatePredictor) -> Path:
     tensors = {k: v.detach().cpu().contiguous() for k, v in predictor.head.body.state_dict().items()}
     meta = {"member_ids": json.dumps(list(predictor.head.body.member_ids)),
             DIGEST_KEY: tensor_digest(tensors)}
-    dest = shard_file(directory, shard)
-    with atomic_path(dest, suffix=".safetensors") as tmp:
-        save_file(tensors, str(tmp), metadata=meta)
-    return dest
+    return save_tensors(shard_file(directory, shard), tensors, meta)
 
 
 def save_config(directory: Path, model: ModelConfig, norm: Normalisation, members: int,
@@ -73,6 +73,27 @@ def save_config(directory: Path, model: ModelConfig, norm: Normalisation, member
         "scaler_sha256": scaler_sha256,
         **extra,
     })
+
+
+def save_tensors(dest: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]
+                 ) -> Path:
+    """Write a safetensors file atomically, its header in a canonical order.
+
+    ``safetensors`` keeps the header's ``__metadata__`` in a hash map and writes its keys in a
+    random order per call (safetensors issue #584), so the same weights gave different bytes
+    and DVC saw a changed model. The header (8-byte little-endian length, JSON, space padding
+    to a multiple of 8; the data offsets count from the end of the header) is rewritten with
+    the metadata keys sorted; the tensor bytes are the library's.
+    """
+    raw = save(tensors, metadata=metadata)
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8:8 + n])
+    header["__metadata__"] = dict(sorted(header.get("__metadata__", {}).items()))
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    with atomic_path(dest, suffix=".safetensors") as tmp:
+        tmp.write_bytes(len(text).to_bytes(8, "little") + text + raw[8 + n:])
+    return Path(dest)
 
 
 def check_tensors(path: Path, tensors: dict[str, torch.Tensor], stored: str | None) -> None:
