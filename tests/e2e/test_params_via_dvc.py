@@ -1,5 +1,6 @@
 """A broken params.yaml given through ``dvc repro`` (issue 20), in a git+DVC copy of the repo
-with the smoke params (``make_pipeline_copy``): a YAML syntax error and a duplicate key.
+with the smoke params (``make_pipeline_copy``): a YAML syntax error and a duplicate key; and
+two ``dvc repro`` at once in one workspace.
 
 DVC reads params.yaml itself before it runs any stage, so the user sees DVC's message (its first
 line: ``ERROR: unable to read: 'params.yaml', YAML file structure is corrupted: ...``, then
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -80,3 +82,41 @@ def test_broken_params_given_to_the_stage_is_one_line(workspace, kind: str, tmp_
     assert len(lines) == 1 and lines[0].startswith(f"error: {params}:"), res.stderr
     assert "line" in lines[0] and ("duplicate" in lines[0] if kind == "duplicate-key" else True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml"]
+
+
+def test_two_dvc_repro_at_once_second_is_refused_and_nothing_is_lost(workspace) -> None:
+    """Two ``dvc repro`` in one workspace: the second stops at once with DVC's lock message
+    naming the first one's PID, writes nothing, and the first completes with a clean status.
+    (Runs after the broken-params tests above, which need a workspace that never ran.)"""
+    root, env, _ = workspace
+    first_sim = subprocess.run(["dvc", "repro", "simulate"], cwd=root, env=env,
+                               capture_output=True, text=True, timeout=300)
+    assert first_sim.returncode == 0, first_sim.stderr[-2000:]
+    first = subprocess.Popen(["dvc", "repro", "preprocess"], cwd=root, env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lock = root / ".dvc" / "tmp" / "rwlock"
+        deadline = time.monotonic() + 60
+        while not (lock.is_file() and str(first.pid) in lock.read_text(errors="replace")):
+            assert first.poll() is None, "the first repro ended before it took DVC's lock"
+            assert time.monotonic() < deadline, "the first repro never took DVC's lock"
+            time.sleep(0.05)
+        before = _listing(root)
+        second = subprocess.run(["dvc", "repro", "preprocess"], cwd=root, env=env,
+                                capture_output=True, text=True, timeout=120)
+        during = {k: v for k, v in _listing(root).items() if not k.startswith("data/processed")
+                  and not k.startswith("reports/") and k not in ("dvc.lock", "mlflow.db")}
+        out, err = first.communicate(timeout=300)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert second.returncode != 0, second.stdout[-2000:]
+    assert "is busy, it is being blocked by" in second.stderr, second.stderr[-2000:]
+    assert f"(PID {first.pid})" in second.stderr, second.stderr[-2000:]
+    assert "Running stage" not in second.stdout, second.stdout
+    # what the second one could have touched (everything but the first one's outputs) is as it was
+    assert during == {k: v for k, v in before.items() if k in during}
+    assert first.returncode == 0, err[-2000:]
+    status = subprocess.run(["dvc", "status", "simulate", "preprocess"], cwd=root, env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert status.returncode == 0 and "changed" not in status.stdout, status.stdout

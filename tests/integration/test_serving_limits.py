@@ -116,6 +116,19 @@ def test_body_over_the_limit_is_413_and_the_server_goes_on(served) -> None:
     assert ok.status_code == 200
 
 
+def test_chunked_body_without_content_length_is_411_and_the_server_goes_on(served) -> None:
+    """requests sends a generator body chunked (Transfer-Encoding, no Content-Length): the
+    server cannot bound it before reading, so it refuses it with 411 and the reason."""
+    body = json.dumps(split(GOOD.tolist())).encode()
+    resp = requests.post(f"{served}/invocations", data=iter([body[:10], body[10:]]),
+                         headers={"Content-Type": "application/json"}, timeout=30)
+    assert resp.request.headers.get("Transfer-Encoding") == "chunked"
+    assert "Content-Length" not in resp.request.headers
+    assert resp.status_code == 411, (resp.status_code, resp.text[:300])
+    assert "Content-Length required" in resp.json()["message"]
+    assert post(served, body).status_code == 200
+
+
 def test_extra_column_allowed_by_the_flag_is_dropped(model_dir) -> None:
     server, url = _start(model_dir, allow_extra_columns=True)
     try:

@@ -460,3 +460,69 @@ def test_truncated_gmr_arrays_raise_naming_the_file(tmp_path: Path, keep) -> Non
     path.write_bytes(data[:n])
     with pytest.raises(ValueError, match=re.escape(str(path))):
         load_predictor(tmp_path)
+
+
+def _rewrite_npz(path: Path, change) -> None:
+    with np.load(path) as z:
+        arrays = {k: z[k].copy() for k in z.files}
+    change(arrays)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def test_gmr_arrays_changed_after_the_fit_are_refused_naming_the_file(tmp_path: Path) -> None:
+    """gmr.npz rewritten with other values of the same shapes (another fit's arrays, an edit)
+    passes every shape check; the digest in config.json catches it (before: loaded, and the
+    GMR predicted with the changed mixture)."""
+    (x, y, *_), _ = regime_data(100, seed=12)
+    fitted(x, y, 1).save(tmp_path)
+    assert load_predictor(tmp_path).name == "gmr"
+    _rewrite_npz(tmp_path / "gmr.npz", lambda a: a["means"].__setitem__((0, 0), 0.123))
+    with pytest.raises(ValueError, match=re.escape(f"{tmp_path / 'gmr.npz'}: arrays do not "
+                                                   "match the digest")):
+        load_predictor(tmp_path)
+
+
+def test_gmr_flipped_byte_is_refused_naming_the_file(tmp_path: Path) -> None:
+    (x, y, *_), _ = regime_data(100, seed=12)
+    fitted(x, y, 1).save(tmp_path)
+    path = tmp_path / "gmr.npz"
+    raw = bytearray(path.read_bytes())
+    with np.load(path) as z:
+        offset = bytes(raw).find(z["means"].tobytes())
+    assert offset > 0
+    raw[offset + 3] ^= 0x01
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=re.escape(str(path))):
+        load_predictor(tmp_path)
+
+
+def test_gmr_non_finite_value_is_refused_even_with_a_matching_digest(tmp_path: Path) -> None:
+    (x, y, *_), _ = regime_data(100, seed=12)
+    fitted(x, y, 1).save(tmp_path)
+    _rewrite_npz(tmp_path / "gmr.npz", lambda a: a["weights"].__setitem__(0, np.nan))
+    config = json.loads((tmp_path / "config.json").read_text())
+    with np.load(tmp_path / "gmr.npz") as z:
+        config[gmr.DIGEST_KEY] = gmr.array_digest({k: z[k] for k in z.files})
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=r"gmr\.npz: array weights holds 1 NaN/inf value"):
+        load_predictor(tmp_path)
+
+
+def test_gmr_without_a_digest_is_refused_saying_retrain(tmp_path: Path) -> None:
+    (x, y, *_), _ = regime_data(100, seed=12)
+    fitted(x, y, 1).save(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    del config[gmr.DIGEST_KEY]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=r"config\.json: no arrays_sha256 .*retrain"):
+        load_predictor(tmp_path)
+
+
+def test_two_saves_of_one_gmr_are_byte_identical(tmp_path: Path) -> None:
+    (x, y, *_), _ = regime_data(100, seed=12)
+    model = fitted(x, y, 2)
+    model.save(tmp_path / "a")
+    model.save(tmp_path / "b")
+    for name in ("gmr.npz", "config.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()

@@ -35,3 +35,30 @@ def test_a_good_number_gets_past_the_check(tmp_path: Path, capsys) -> None:
             "--output", str(tmp_path / "o.parquet"), "--rollout", "5"]
     assert cli.main(args) == 2
     assert "input file not found" in capsys.readouterr().err
+
+
+def test_rollout_over_the_output_row_cap_is_refused_before_any_step(tmp_path: Path,
+                                                                   capsys) -> None:
+    """28 input rows x 720,001 steps (3600 s at 5 ms) = 20,160,028 output rows > 20,000,000:
+    refused in one line after the model is read and before the rollout allocates anything;
+    one row over 0.05 s is written."""
+    import numpy as np
+    import pandas as pd
+    from test_model_digest import _save  # tests/unit is on sys.path
+
+    from uam_pinn.data.schema import STATES
+
+    model = _save(tmp_path / "model")
+    inp = tmp_path / "in.parquet"
+    pd.DataFrame(np.zeros((28, len(STATES))), columns=list(STATES)).to_parquet(inp)
+    out = tmp_path / "out.parquet"
+    args = ["predict", "--model", str(model), "--input", str(inp), "--output", str(out),
+            "--rollout", "3600", "--dt-s", "0.005"]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: --rollout 3600.0: 28 input rows x 720001 steps exceed 20,000,000 "
+                   "output rows; shorten the rollout or split the input"], err
+    assert not out.exists()
+    pd.DataFrame(np.zeros((1, len(STATES))), columns=list(STATES)).to_parquet(inp)
+    assert cli.main(args[:-4] + ["--rollout", "0.05", "--dt-s", "0.005"]) == 0
+    assert len(pd.read_parquet(out)) == 11  # t = 0, 0.005, ..., 0.05

@@ -16,6 +16,7 @@ construction. Saved as ``gmr.npz`` (plain arrays, loaded with ``allow_pickle=Fal
 
 from __future__ import annotations
 
+import hashlib
 import time
 import zipfile
 from pathlib import Path
@@ -33,6 +34,19 @@ _D = 12
 
 #: ``info`` entries left out of the saved config (they differ between identical runs).
 TIMING_KEYS = ("fit_time_s",)
+#: config.json key of the digest of the arrays in gmr.npz (:func:`array_digest`).
+DIGEST_KEY = "arrays_sha256"
+_ARRAY_NAMES = ("weights", "means", "covariances", "centre", "half_range", "out_scale")
+
+
+def array_digest(arrays: dict[str, np.ndarray]) -> str:
+    """sha256 over each array's name, dtype, shape and C-order bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 class GmrPredictor(Predictor):
@@ -90,17 +104,16 @@ class GmrPredictor(Predictor):
     def save(self, directory: str | Path) -> None:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        with atomic_path(directory / ARRAYS, suffix=".npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, weights=self.weights, means=self.means,
-                         covariances=self.covariances, centre=self.centre,
-                         half_range=self.half_range, out_scale=self.out_scale)
+        arrays = {k: np.asarray(getattr(self, k), dtype=np.float64) for k in _ARRAY_NAMES}
+        with atomic_path(directory / ARRAYS, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
         write_json(directory / "config.json", {
             "format": FORMAT, "kind": "gmr", "target": self.target,
             "horizon_steps": self.horizon_steps, "n_components": int(len(self.weights)),
             # the fit's wall time is a measurement, not part of the model: it would make two
             # identical fits differ (it is in reports/metrics/train_baselines.json)
-            **{k: v for k, v in self.info.items() if k not in TIMING_KEYS}})
+            **{k: v for k, v in self.info.items() if k not in TIMING_KEYS},
+            DIGEST_KEY: array_digest(arrays)})
 
     @classmethod
     def load(cls, directory: str | Path) -> "GmrPredictor":
@@ -108,8 +121,7 @@ class GmrPredictor(Predictor):
         path = Path(directory) / ARRAYS
         try:
             with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in ("weights", "means", "covariances", "centre",
-                                            "half_range", "out_scale")}
+                arrays = {k: z[k] for k in _ARRAY_NAMES}
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError(f"{path}: cannot read GMR arrays ({err})") from None
         n = arrays["weights"].shape[0] if arrays["weights"].ndim else 0  # mixture components
@@ -123,12 +135,32 @@ class GmrPredictor(Predictor):
             raise ValueError(f"{path}: holds {n} components, {Path(directory) / 'config.json'} "
                              f"says n_components = {config['n_components']}; the two files come "
                              "from different fits")
+        _check_arrays(path, arrays, config.get(DIGEST_KEY))
         info = {k: v for k, v in config.items()
-                if k not in ("format", "kind", "target", "horizon_steps", "n_components")}
+                if k not in ("format", "kind", "target", "horizon_steps", "n_components",
+                             DIGEST_KEY)}
         return cls(**arrays, target=config["target"], horizon_steps=config["horizon_steps"],
                    info=info)
 
 
+
+
+def _check_arrays(path: Path, arrays: dict[str, np.ndarray], stored: str | None) -> None:
+    """Refuse arrays that do not hash to the digest in config.json, a config without one, or a
+    NaN/inf entry (one-line ValueError naming the file)."""
+    config = path.parent / "config.json"
+    if stored is None:
+        raise ValueError(f"{config}: no {DIGEST_KEY} (written before model files carried a "
+                         "digest); retrain the model (dvc repro train_baselines)")
+    if array_digest(arrays) != stored:
+        raise ValueError(f"{path}: arrays do not match the digest in {config} ({DIGEST_KEY} "
+                         f"{stored[:12]}...); the files are corrupt or from different fits: "
+                         "restore them (dvc checkout) or retrain")
+    for name in _ARRAY_NAMES:
+        n_bad = int((~np.isfinite(arrays[name])).sum())
+        if n_bad:
+            raise ValueError(f"{path}: array {name} holds {n_bad} NaN/inf value(s); every "
+                             "value must be finite (retrain)")
 
 
 def fit_gmr(x: np.ndarray, y: np.ndarray, n_components: int, covariance_type: str,
