@@ -444,9 +444,11 @@ stages:
       - reports/metrics/conflict.json:
           cache: false
   register:
-    cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --out reports/metrics/register.json
+    cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --forecaster-dir models/forecaster --forecast reports/metrics/forecast.json --out reports/metrics/register.json
     deps:
       - stages/register.py
+      - src/uam_pinn/serving/pyfunc_forecaster.py
+      - src/uam_pinn/serving/forecasts.py
       - src/uam_pinn/data/filtering.py
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/training/options.py
@@ -461,7 +463,9 @@ stages:
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
       - models/pinn
+      - models/forecaster
       - reports/metrics/evaluate.json
+      - reports/metrics/forecast.json
       - data/processed/test.parquet
     params:
       - base
@@ -495,7 +499,7 @@ stages:
           cache: false
   sync_tracking:
     # Always runs, last: logs a run (tagged restored) for each stage of dvc.lock that the
-    # tracking DB lacks and re-registers the model when the registry lacks it (see the stage).
+    # tracking DB lacks and re-registers the models when the registry lacks them (see the stage).
     cmd: python stages/sync_tracking.py --params params.yaml
     always_changed: true
     deps:
@@ -504,11 +508,14 @@ stages:
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
-      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models
+      - src/uam_pinn/physics
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
       - src/uam_pinn/pipeline/tracking/restore.py
       - src/uam_pinn/serving/registry.py
+      - src/uam_pinn/serving/forecasts.py
+      - src/uam_pinn/serving/pyfunc_forecaster.py
       - src/uam_pinn/training/options.py
       - reports/REPORT.md

@@ -1,11 +1,15 @@
-"""DVC stage `register`: the PINN ensemble as an MLflow pyfunc model, registered as
-`uam-pinn-ensemble`; the `champion` alias moves only when the new test NLL beats the champion's.
+"""DVC stage `register`: the PINN ensemble and the forecaster as MLflow pyfunc models,
+registered as `uam-pinn-ensemble` and `uam-pinn-forecaster`; each one's `champion` alias moves
+only when the new test score beats its champion's (the ensemble: test NLL; the forecaster: test
+CRPS of the position at 5 s).
 
     python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn
-        --evaluation reports/metrics/evaluate.json --out reports/metrics/register.json
+        --evaluation reports/metrics/evaluate.json --forecaster-dir models/forecaster
+        --forecast reports/metrics/forecast.json --out reports/metrics/register.json
 
-Serve the champion with
-`mlflow models serve -m models:/uam-pinn-ensemble@champion --env-manager local -h 127.0.0.1`.
+Serve a champion with
+`mlflow models serve -m models:/uam-pinn-ensemble@champion --env-manager local -h 127.0.0.1`
+(or `models:/uam-pinn-forecaster@champion`).
 """
 
 from __future__ import annotations
@@ -18,10 +22,12 @@ from pathlib import Path
 from uam_pinn import io
 from uam_pinn.data.schema import STATES
 from uam_pinn.data.validate import open_segments
+from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
 from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.serving import forecasts
 from uam_pinn.serving import registry as serving
 
 
@@ -31,18 +37,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data-dir", required=True, type=Path)
     ap.add_argument("--model-dir", required=True, type=Path)
     ap.add_argument("--evaluation", required=True, type=Path)
+    ap.add_argument("--forecaster-dir", type=Path, default=None,
+                    help="the forecaster's folder (registered as uam-pinn-forecaster)")
+    ap.add_argument("--forecast", type=Path, default=None,
+                    help="reports/metrics/forecast.json (the forecaster's deciding score)")
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--restored", action="store_true",
                     help="tag the run as restored (the sync_tracking stage re-registering a "
                          "model whose register run is missing from the tracking DB)")
     args = ap.parse_args(argv)
     params = load_params(args.params)
+    if (args.forecaster_dir is None) != (args.forecast is None):
+        raise ValueError("--forecaster-dir and --forecast: give both or neither")
     load_predictor(args.model_dir)  # refuse a broken model before anything is logged
     score = tracking.flatten_metrics(json.loads(args.evaluation.read_text())).get(
         serving.DECIDING_METRIC, float("nan"))
-    examples = open_segments(args.data_dir / "test.parquet", STATES).read_row_group(
-        0, columns=list(STATES)).to_pandas().to_numpy()[:2]
+    test_rows = open_segments(args.data_dir / "test.parquet", ("segment_id", *STATES)
+                              ).read_row_group(0, columns=["segment_id", *STATES]).to_pandas()
+    test_rows = test_rows[test_rows["segment_id"] == test_rows["segment_id"].iloc[0]]
+    examples = test_rows[list(STATES)].to_numpy()[:2]
     digest = serving.model_digest(args.model_dir)
+    forecaster = None
+    if args.forecaster_dir is not None:
+        n_samples = load_forecaster(args.forecaster_dir).feature.n_samples
+        forecaster = {
+            "dir": args.forecaster_dir, "digest": serving.model_digest(args.forecaster_dir),
+            "score": tracking.flatten_metrics(json.loads(args.forecast.read_text())).get(
+                serving.FORECASTER.metric, float("nan")),
+            "example": test_rows[list(STATES)].iloc[:n_samples].reset_index(drop=True)}
     with tracking.stage_run("register", {"base": params.base}, tags={
             "model_sha256": digest, **({"restored": "true"} if args.restored else {})},
             required=params.tracking.required) as run:
@@ -58,9 +80,30 @@ def main(argv: list[str] | None = None) -> int:
                                                     digest)
             run.log_metrics({"registered_version": decision["registered_version"],
                              "promoted": float(decision["promoted"])})
+            if forecaster is not None:
+                decision["forecaster"] = _register_forecaster(run, forecaster)
+    if forecaster is not None and "forecaster" not in decision:
+        decision["forecaster"] = {"registered_version": None, "promoted": False,
+                                  "reason": decision["reason"]}
     io.write_json(args.out, decision)
     print(f"{serving.REGISTERED_NAME}: {decision['reason']}")
+    if forecaster is not None:
+        print(f"{serving.FORECASTER.name}: {decision['forecaster']['reason']}")
     return 0
+
+
+def _register_forecaster(run, forecaster: dict) -> dict:
+    """Log (once per set of files) and register the forecaster; its champion decision."""
+    kind = serving.FORECASTER
+    uri = None
+    if serving.find_version(run.tracking_uri, forecaster["digest"], kind) is None:
+        uri = forecasts.log_forecaster(run.run_id, run.tracking_uri, forecaster["dir"],
+                                     forecaster["example"])
+    decision = serving.register_and_promote(uri, run.tracking_uri, forecaster["score"],
+                                            run.run_id, forecaster["digest"], kind=kind)
+    run.log_metrics({"forecaster_registered_version": decision["registered_version"],
+                     "forecaster_promoted": float(decision["promoted"])})
+    return decision
 
 
 if __name__ == "__main__":

@@ -142,7 +142,7 @@ def test_second_repro_adds_no_runs_and_no_versions(fresh_clone: dict[str, Any]) 
     root, env = fresh_clone["root"], fresh_clone["env"]
     db = root / "mlflow.db"
     runs_before, versions_before = len(_runs(db)), _versions(db)
-    assert versions_before == [(registry.REGISTERED_NAME, 1)]
+    assert versions_before == [(registry.REGISTERED_NAME, 1), (registry.FORECASTER.name, 1)]
     again = _ok(_run(["dvc", "repro"], root, env))
     assert "Running stage 'sync_tracking'" in again  # it always runs ...
     assert again.count("Running stage") == 1, again  # ... and nothing else does
@@ -193,12 +193,16 @@ def test_a_remote_tracking_server_gets_every_run_and_the_model(
         assert runs["evaluate"][0].data.metrics, "restored evaluate run has no metrics"
         champ = client.get_model_version_by_alias(registry.REGISTERED_NAME, registry.CHAMPION)
         assert champ.tags[registry.DIGEST_TAG] == registry.model_digest(root / "models" / "pinn")
+        champ = client.get_model_version_by_alias(registry.FORECASTER.name, registry.CHAMPION)
+        assert champ.tags[registry.DIGEST_TAG] == registry.model_digest(
+            root / "models" / "forecaster")
         n_runs = sum(len(v) for v in runs.values())
 
         _ok(_run(["dvc", "repro"], root, remote_env))
         assert sum(len(v) for v in stage_runs().values()) == n_runs
-        versions = client.search_model_versions(f"name = '{registry.REGISTERED_NAME}'")
-        assert [v.version for v in versions] == ["1"]
+        for name in (registry.REGISTERED_NAME, registry.FORECASTER.name):
+            versions = client.search_model_versions(f"name = '{name}'")
+            assert [v.version for v in versions] == ["1"], name
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)

@@ -55,9 +55,9 @@ def rowwise_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     arithmetic independent of n.
 
     BLAS matmul is ~10x faster than einsum's loops at these shapes. Its matrix-matrix kernels
-    gave bit-identical rows for every n >= 2 and every offset tried (tests/test_simulator.py
-    checks it end to end), but a single row goes to the matrix-vector kernel, which rounds
-    differently (~4e-16); so one row is computed as two.
+    gave bit-identical rows for every n >= 2 and every offset tried
+    (tests/integration/test_simulator.py checks it end to end), but a single row goes to the
+    matrix-vector kernel, which rounds differently (~4e-16); so one row is computed as two.
     """
     if a.shape[0] == 1:
         return (np.concatenate([a, a]) @ b)[:1]

@@ -8,9 +8,10 @@ The paper's Table 1 lists four initial runs by dataset size, epochs, learning ra
 number of models, with the initial and final total loss (ITL, FTL). ``CONFIGS`` runs those four
 rows as published (``PAPER_TABLE1``) and, as extras, Table 2's optimal configuration and the
 learning rate the paper's text names (1e-5). Each configuration is a ``dvc exp run --queue``
-with ``-S`` overrides of params.yaml, so the whole pipeline (including the physics-free
-ensemble and the evaluation) runs per configuration and ``dvc exp show`` / the MLflow UI line
-the runs up. ``collect`` reads ``dvc exp show --json`` and the loss curves committed in each
+with ``-S`` overrides of params.yaml and the target ``evaluate``, so each configuration runs
+the stages Table 1 reads (train_pinn, train_baselines with the physics-free ensemble, and
+evaluate; the forecast, conflict and later stages keep the baseline's outputs) and
+``dvc exp show`` / the MLflow UI line the runs up. ``collect`` reads ``dvc exp show --json`` and the loss curves committed in each
 experiment (``git show <rev>:reports/plots/pinn_loss.csv``). The paper's ITL/FTL are printed
 beside ours; the scales differ (our loss is a Gaussian NLL on normalised increments plus the
 scaled EoM residual, the paper's an MSE-based total on its own normalisation), so compare the
@@ -71,13 +72,18 @@ def set_args(overrides: dict[str, Any]) -> list[str]:
     return out
 
 
+#: The stage a Table 1 experiment runs up to: its ITL/FTL (train_pinn.json) and test errors of
+#: the PINN and the physics-free ensemble (evaluate.json) are all Table 1 reads.
+TARGET = "evaluate"
+
+
 def queue(root: Path, configs: dict[str, dict[str, Any]], scale: dict[str, Any] | None = None
           ) -> None:
     """Queue one experiment per configuration (``scale`` adds overrides to all, e.g. tiny
-    settings for a test)."""
+    settings for a test), each running the pipeline up to ``TARGET``."""
     for name, overrides in configs.items():
-        _dvc(["exp", "run", "--queue", "-n", name, *set_args({**overrides, **(scale or {})})],
-             root)
+        _dvc(["exp", "run", "--queue", "-n", name, TARGET,
+              *set_args({**overrides, **(scale or {})})], root)
 
 
 def run_queue(root: Path, jobs: int, poll_s: float = 5.0, timeout_s: float = 86400.0) -> None:

@@ -2,6 +2,8 @@
 
     uam-pinn predict --model URI_OR_DIR --input states.parquet --output predictions.parquet
     uam-pinn predict --model URI_OR_DIR --input states.parquet --output traj.parquet --rollout 5
+    uam-pinn forecast --model URI_OR_DIR --input history.parquet --output out.parquet
+        --horizons 1,5,10
     uam-pinn conflict --model cv|imm|DIR --ownship a.parquet --intruder b.parquet --horizon 15
 
 Input: a Parquet (or CSV) table with the 12 state columns (x y z u v w p q r phi theta psi;
@@ -9,6 +11,11 @@ ft, ft/s, rad/s, rad). One-step output: per state ``<s>_mean`` and ``<s>_sigma_{
 aleatoric,combined}``. ``--rollout SECONDS``: from each input row, the model's own recursive
 trajectory (columns ``row``, ``t``, ``<s>_mean``, ``<s>_band_sigma`` = std over ensemble
 members, the rollout band's half-width / 1.96).
+
+``forecast``: the forecaster (``models/forecaster``, ``models:/uam-pinn-forecaster@champion``)
+from measured histories at 200 Hz (``uam_pinn.serving.forecasts``: optional ``history`` and
+``t`` columns); one output row per history and horizon with ``<s>_mean`` and
+``<s>_sigma_{epistemic,aleatoric,combined}``.
 """
 
 from __future__ import annotations
@@ -101,6 +108,32 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
                                   else np.zeros(n * k))
     _write(pd.DataFrame(out), output_path)
     return n * k
+
+
+def forecast(model_ref: str, input_path: Path, output_path: Path, horizons: str,
+             seed: int = 0) -> int:
+    """Per-horizon forecasts of each history in ``input_path``; returns the rows written."""
+    from uam_pinn.serving import forecasts
+    from uam_pinn.serving.api import load_forecaster
+
+    hz = forecasts.parse_horizons(horizons)  # before any file is read
+    frame = _read(input_path)
+    try:
+        model = load_forecaster(model_ref)
+    except Exception as err:  # noqa: BLE001 - MLflow's own errors (unknown model, alias, run)
+        if not type(err).__module__.startswith("mlflow"):
+            raise
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise ValueError(f"{model_ref}: cannot load the forecaster from MLflow ({first}); give "
+                         "a forecaster folder or an existing models:/NAME@ALIAS URI") from None
+    try:
+        hist, ids = forecasts.histories_from_table(frame, model.feature.n_samples,
+                                                   model.feature.dt_s)
+    except ValueError as err:
+        raise ValueError(f"{input_path}: {err}") from None
+    out = forecasts.answer_frame(model.forecast(hist, hz, seed=seed), ids)
+    _write(out, output_path)
+    return len(out)
 
 
 #: Shortest history the conflict command accepts (s): the CV fit window and two IMM updates.
@@ -204,6 +237,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--output", required=True, type=Path)
     p.add_argument("--rollout", type=float, default=None, metavar="SECONDS")
     p.add_argument("--dt-s", type=float, default=None, help="sample step (default: the model's)")
+    f = sub.add_parser("forecast", help="forecast each measured history at given horizons")
+    f.add_argument("--model", required=True, help="forecaster folder or MLflow URI "
+                   "(models:/uam-pinn-forecaster@champion)")
+    f.add_argument("--input", required=True, type=Path,
+                   help="history table: 12 state columns at 200 Hz, oldest first; optional "
+                   "history and t columns")
+    f.add_argument("--output", required=True, type=Path)
+    f.add_argument("--horizons", default="1,5,10", help="seconds, comma-separated")
+    f.add_argument("--seed", type=int, default=0, help="seed of the sampled paths")
     s = sub.add_parser("serve", help="HTTP scoring server with request limits "
                        "(uam_pinn.serving.server)")
     s.add_argument("--model", required=True, help="model folder or MLflow URI")
@@ -234,7 +276,10 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--max-request-bytes {args.max_request_bytes}: must be a "
                                  "positive whole number of bytes")
             return serve(args.model, args.host, args.port, limit, args.allow_extra_columns)
-        rows = predict(args.model, args.input, args.output, args.rollout, args.dt_s)
+        if args.command == "forecast":
+            rows = forecast(args.model, args.input, args.output, args.horizons, args.seed)
+        else:
+            rows = predict(args.model, args.input, args.output, args.rollout, args.dt_s)
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

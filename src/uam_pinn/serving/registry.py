@@ -1,4 +1,9 @@
-"""The trained ensemble as an MLflow ``pyfunc`` model: logging, registry, champion alias.
+"""The trained models as MLflow ``pyfunc`` models: logging, registry, champion alias.
+
+Two registered models (``ModelKind``): ``uam-pinn-ensemble`` (the paper's PINN ensemble, one
+step; described below) and ``uam-pinn-forecaster`` (the forecaster: measured histories in,
+per-horizon states out; ``uam_pinn.serving.forecasts``, ``pyfunc_forecaster``). Each has its
+own deciding metric and champion alias.
 
 Input: a DataFrame with the 12 states in physical units (columns ``schema.STATES``: ft, ft/s,
 rad/s, rad). Output per state ``<s>_mean``, ``<s>_sigma_epistemic``, ``<s>_sigma_aleatoric``
@@ -19,6 +24,7 @@ import contextlib
 import hashlib
 import tempfile
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +43,28 @@ MODEL_CODE = Path(__file__).with_name("pyfunc_model.py")
 #: Version tag holding ``model_digest`` of the registered folder: the same files are never
 #: registered twice.
 DIGEST_TAG = "model_sha256"
+#: What a served model's environment needs (the package itself brings the rest).
+PIP_REQUIREMENTS = ("uam-pinn", "torch", "safetensors", "pandas", "numpy", "mlflow")
 OUTPUT_KINDS = ("mean", "sigma_epistemic", "sigma_aleatoric", "sigma_combined")
 OUTPUT_COLUMNS = tuple(f"{s}_{k}" for s in STATES for k in OUTPUT_KINDS)
+
+
+@dataclass(frozen=True)
+class ModelKind:
+    """A registered model: its name, the metric (lower is better; a flattened key of its
+    metrics JSON) that decides its champion, and its pyfunc code file."""
+
+    name: str
+    metric: str
+    code: Path
+
+
+ENSEMBLE = ModelKind(REGISTERED_NAME, DECIDING_METRIC, MODEL_CODE)
+#: The forecaster's champion: the lowest test CRPS of the 3-D position at 5 s (ft), from
+#: reports/metrics/forecast.json (a proper score: mean and band together).
+FORECASTER = ModelKind("uam-pinn-forecaster",
+                       "splits.test.models.forecaster.horizons.5.crps_ft",
+                       Path(__file__).with_name("pyfunc_forecaster.py"))
 
 
 def check_states(frame: Any) -> np.ndarray:
@@ -92,12 +118,12 @@ def model_digest(model_dir: Path) -> str:
     return h.hexdigest()
 
 
-def find_version(tracking_uri: str, digest: str) -> int | None:
-    """The registered version of ``REGISTERED_NAME`` whose files have ``digest``, if any."""
+def find_version(tracking_uri: str, digest: str, kind: ModelKind = ENSEMBLE) -> int | None:
+    """The registered version of ``kind`` whose files have ``digest``, if any."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri)
-    found = client.search_model_versions(f"name = '{REGISTERED_NAME}' and "
+    found = client.search_model_versions(f"name = '{kind.name}' and "
                                          f"tags.{DIGEST_TAG} = '{digest}'")
     return min((int(v.version) for v in found), default=None)
 
@@ -121,9 +147,10 @@ def log_ensemble(run_id: str, tracking_uri: str, model_dir: Path,
         info = mlflow.pyfunc.log_model(
             name="model", python_model=str(MODEL_CODE),
             artifacts={"model_dir": str(model_dir)}, signature=signature,
-            input_example=example, pip_requirements=["uam-pinn", "torch", "safetensors",
-                                                     "pandas", "numpy", "mlflow"])
+            input_example=example, pip_requirements=list(PIP_REQUIREMENTS))
     return info.model_uri
+
+
 
 
 #: Version tag: the md5 of the test split the version was scored on (the register run's
@@ -171,18 +198,19 @@ def run_data_digest(client, run_id: str) -> str | None:
     return found[0] if len(found) == 1 else None
 
 
-def _score_of(version) -> float:
+def _score_of(version, metric: str = DECIDING_METRIC) -> float:
     try:
-        return float(version.tags.get(DECIDING_METRIC, "inf"))
+        return float(version.tags.get(metric, "inf"))
     except (TypeError, ValueError):
         return float("inf")
 
 
 def register_and_promote(model_uri: str | None, tracking_uri: str, score: float, run_id: str,
-                         digest: str | None = None, data_digest: str | None = None) -> dict:
+                         digest: str | None = None, data_digest: str | None = None,
+                         kind: ModelKind = ENSEMBLE) -> dict:
     """Register ``model_uri`` as a new version, or reuse the version already registered with
     the same files (``digest``; then ``model_uri`` may be None); move the champion alias to it
-    only if ``score`` (lower is better, ``DECIDING_METRIC``) beats the current champion's.
+    only if ``score`` (lower is better, ``kind.metric``) beats the current champion's.
 
     The whole read-compare-move (and the registration) runs under :func:`registry_lock`, so two
     ``register`` processes cannot both read the old champion and the worse one move the alias
@@ -200,33 +228,34 @@ def register_and_promote(model_uri: str | None, tracking_uri: str, score: float,
         data_digest = run_data_digest(client, run_id)
     with registry_lock(tracking_uri):
         return _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest,
-                                     data_digest)
+                                     data_digest, kind)
 
 
-def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest, data_digest
-                          ) -> dict:
+def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest, data_digest,
+                          kind: ModelKind) -> dict:
     import mlflow
     from mlflow.exceptions import MlflowException
 
-    existing = find_version(tracking_uri, digest) if digest is not None else None
+    name, metric = kind.name, kind.metric
+    existing = find_version(tracking_uri, digest, kind) if digest is not None else None
     if existing is not None:
         version = str(existing)
-        recorded = client.get_model_version(REGISTERED_NAME, version).tags.get(DATA_TAG)
+        recorded = client.get_model_version(name, version).tags.get(DATA_TAG)
         if recorded is None and data_digest is not None:  # registered before the tag existed
-            client.set_model_version_tag(REGISTERED_NAME, version, DATA_TAG, data_digest)
+            client.set_model_version_tag(name, version, DATA_TAG, data_digest)
         data_digest = recorded or data_digest
     else:
         if model_uri is None:
             raise ValueError("no model to register: nothing registered with these files yet")
-        version = mlflow.register_model(model_uri, REGISTERED_NAME).version
-        client.set_model_version_tag(REGISTERED_NAME, version, DECIDING_METRIC, f"{score!r}")
+        version = mlflow.register_model(model_uri, name).version
+        client.set_model_version_tag(name, version, metric, f"{score!r}")
         if digest is not None:
-            client.set_model_version_tag(REGISTERED_NAME, version, DIGEST_TAG, digest)
+            client.set_model_version_tag(name, version, DIGEST_TAG, digest)
         if data_digest is not None:
-            client.set_model_version_tag(REGISTERED_NAME, version, DATA_TAG, data_digest)
+            client.set_model_version_tag(name, version, DATA_TAG, data_digest)
     try:
-        champ = client.get_model_version_by_alias(REGISTERED_NAME, CHAMPION)
-        champ_score = _score_of(champ)
+        champ = client.get_model_version_by_alias(name, CHAMPION)
+        champ_score = _score_of(champ, metric)
         champ_version = champ.version
         champ_data = champ.tags.get(DATA_TAG)
     except MlflowException:
@@ -237,10 +266,10 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
         promote, reason = False, f"v{version} is the champion already"
     elif other_data:
         same = [v for v in client.search_model_versions(
-                    f"name = '{REGISTERED_NAME}' and tags.{DATA_TAG} = '{data_digest}'")
+                    f"name = '{name}' and tags.{DATA_TAG} = '{data_digest}'")
                 if str(v.version) != version]
-        best = min(same, key=_score_of, default=None)
-        bar = _score_of(best) if best is not None else float("inf")
+        best = min(same, key=lambda v: _score_of(v, metric), default=None)
+        bar = _score_of(best, metric) if best is not None else float("inf")
         promote = bool(np.isfinite(score) and score < bar)
         reason = (f"champion v{champ_version} was scored on other test data "
                   f"({DATA_TAG} {champ_data[:12]}, this version {data_digest[:12]}); "
@@ -255,14 +284,15 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
                   f"{'beats' if promote else 'does not beat'} champion v{champ_version} "
                   f"({score:.6g} vs {champ_score:.6g}, lower is better)")
     if promote:
-        client.set_registered_model_alias(REGISTERED_NAME, CHAMPION, version)
+        client.set_registered_model_alias(name, CHAMPION, version)
     if existing is not None:
         reason = f"same model files as v{version}, not registered again; {reason}"
     decision = {"registered_version": int(version), "promoted": promote,
                 "previous_champion": None if champ_version is None else int(champ_version),
                 "score": score, "champion_score": None if champ_version is None else champ_score,
-                "metric": DECIDING_METRIC, "reason": reason, "test_data_md5": data_digest}
+                "metric": metric, "reason": reason, "test_data_md5": data_digest}
     if existing is None:
-        client.set_model_version_tag(REGISTERED_NAME, version, "champion_decision", reason)
-    client.set_tag(run_id, "champion_decision", reason)
+        client.set_model_version_tag(name, version, "champion_decision", reason)
+    client.set_tag(run_id, "champion_decision" if kind == ENSEMBLE
+                   else f"champion_decision.{name}", reason)
     return decision

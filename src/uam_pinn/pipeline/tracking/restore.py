@@ -96,17 +96,19 @@ def restore_stage_run(name: str, lock_stage: Mapping[str, Any], yaml_stage: Mapp
     return logged
 
 
-def _register_needed(uri: str, model_dir: Path) -> bool:
-    """True when the registry lacks the model files of ``model_dir`` or a champion."""
+def _register_needed(uri: str, model_dir: Path, forecaster: bool = False) -> bool:
+    """True when the registry lacks the model files of ``model_dir`` or a champion (of the
+    ensemble, or with ``forecaster`` of the forecaster)."""
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     from uam_pinn.serving import registry
 
-    if registry.find_version(uri, registry.model_digest(model_dir)) is None:
+    kind = registry.FORECASTER if forecaster else registry.ENSEMBLE
+    if registry.find_version(uri, registry.model_digest(model_dir), kind) is None:
         return True
     try:
-        MlflowClient(uri).get_model_version_by_alias(registry.REGISTERED_NAME, registry.CHAMPION)
+        MlflowClient(uri).get_model_version_by_alias(kind.name, registry.CHAMPION)
     except MlflowException:
         return True
     return False
@@ -144,8 +146,10 @@ def sync(root: Path, uri: str, *, self_stage: str, register_stage: str = "regist
     if reg is not None and register_stage in (lock.get("stages") or {}):
         cmd = shlex.split(reg["cmd"])
         model_dir = _option(cmd, "--model-dir")
-        if register_stage in missing or (model_dir is not None
-                                         and _register_needed(uri, root / model_dir)):
+        fc_dir = _option(cmd, "--forecaster-dir")
+        if (register_stage in missing
+                or (model_dir is not None and _register_needed(uri, root / model_dir))
+                or (fc_dir is not None and _register_needed(uri, root / fc_dir, True))):
             with tempfile.TemporaryDirectory() as tmp:
                 out = _option(cmd, "--out")
                 if out is not None:  # the stage's own output stays as DVC recorded it
