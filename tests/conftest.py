@@ -107,8 +107,34 @@ from pipeline import _pipeline_source, make_pipeline_copy, smoke  # noqa: E402,F
 
 
 def pytest_collection_modifyitems(config, items) -> None:
-    """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like)."""
+    """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like).
+
+    Under pytest-xdist (``-n 2 --dist loadgroup``, the default in pyproject.toml) the e2e tests
+    form one group, so one worker runs them all (they share the session's smoke pipeline and
+    its copies), and they come first, so that worker starts on them at once while the other
+    runs the unit and integration tiers; every other test file is a group of its own, so a
+    module fixture (a simulated chunk, a trained model) is built once, not on both workers.
+    Without xdist the order stays unit, integration, e2e.
+    """
+    e2e, rest = [], []
     for item in items:
         parts = Path(str(item.fspath)).relative_to(REPO_ROOT / "tests").parts
         if parts and parts[0] in ("integration", "e2e"):
             item.add_marker(getattr(pytest.mark, parts[0]))
+        if parts and parts[0] == "e2e":
+            item.add_marker(pytest.mark.xdist_group("e2e"))
+            e2e.append(item)
+        else:
+            item.add_marker(pytest.mark.xdist_group("/".join(parts)))
+            rest.append(item)
+    if _xdist_workers(config) > 0:
+        items[:] = e2e + rest
+
+
+def _xdist_workers(config) -> int:
+    """The number of xdist workers asked for (0: none, ``-n 0``, or xdist not installed)."""
+    try:
+        value = config.getoption("numprocesses")
+    except ValueError:
+        return 0
+    return value if isinstance(value, int) else (0 if value in (None, "0") else 2)
