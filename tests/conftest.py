@@ -110,25 +110,30 @@ def pytest_collection_modifyitems(config, items) -> None:
     """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like).
 
     Under pytest-xdist (``-n 2 --dist loadgroup``, the default in pyproject.toml) the e2e tests
-    form one group, so one worker runs them all (they share the session's smoke pipeline and
-    its copies), and they come first, so that worker starts on them at once while the other
-    runs the unit and integration tiers; every other test file is a group of its own, so a
-    module fixture (a simulated chunk, a trained model) is built once, not on both workers.
-    Without xdist the order stays unit, integration, e2e.
+    that use the session's smoke pipeline (``SMOKE_MODULES``) form one group, so one worker
+    runs them all, and they come first, so that worker starts on them at once while the other
+    runs the unit and integration tiers and then the other e2e files; every other test file is
+    a group of its own, so a module fixture (a simulated chunk, a trained model, a server) is
+    built once, not on both workers. Without xdist the order stays unit, integration, e2e.
     """
-    e2e, rest = [], []
+    on_smoke, rest, other_e2e = [], [], []
     for item in items:
         parts = Path(str(item.fspath)).relative_to(REPO_ROOT / "tests").parts
         if parts and parts[0] in ("integration", "e2e"):
             item.add_marker(getattr(pytest.mark, parts[0]))
-        if parts and parts[0] == "e2e":
-            item.add_marker(pytest.mark.xdist_group("e2e"))
-            e2e.append(item)
+        if parts and parts[0] == "e2e" and parts[-1] in SMOKE_MODULES:
+            item.add_marker(pytest.mark.xdist_group("e2e-smoke"))
+            on_smoke.append(item)
         else:
             item.add_marker(pytest.mark.xdist_group("/".join(parts)))
-            rest.append(item)
+            (other_e2e if parts and parts[0] == "e2e" else rest).append(item)
     if _xdist_workers(config) > 0:
-        items[:] = e2e + rest
+        items[:] = on_smoke + rest + other_e2e
+
+
+#: e2e modules that use the ``smoke`` pipeline (or its snapshot): one xdist group.
+SMOKE_MODULES = frozenset({"test_smoke.py", "test_reliability.py", "test_fresh_clone.py",
+                           "test_ray.py"})
 
 
 def _xdist_workers(config) -> int:

@@ -193,9 +193,13 @@ def test_a_remote_tracking_server_gets_every_run_and_the_model(
         assert runs["evaluate"][0].data.metrics, "restored evaluate run has no metrics"
         champ = client.get_model_version_by_alias(registry.REGISTERED_NAME, registry.CHAMPION)
         assert champ.tags[registry.DIGEST_TAG] == registry.model_digest(root / "models" / "pinn")
-        champ = client.get_model_version_by_alias(registry.FORECASTER.name, registry.CHAMPION)
-        assert champ.tags[registry.DIGEST_TAG] == registry.model_digest(
+        # The forecaster is registered too; the smoke params score no 5 s horizon (5 s
+        # segments), so it has no finite deciding score and no champion, and sync_tracking
+        # does not ask again (a second repro adds no register run: checked below).
+        (fc,) = client.search_model_versions(f"name = '{registry.FORECASTER.name}'")
+        assert fc.tags[registry.DIGEST_TAG] == registry.model_digest(
             root / "models" / "forecaster")
+        assert fc.tags[registry.FORECASTER.metric] == "nan"
         n_runs = sum(len(v) for v in runs.values())
 
         _ok(_run(["dvc", "repro"], root, remote_env))

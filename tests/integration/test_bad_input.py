@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import shutil
+import sqlite3
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -166,6 +168,21 @@ class Case:
         # The whole copy is watched: inputs, every output folder below, and the working
         # directory (MLflow puts artifacts there) must stay exactly as they are.
         self.watched = [tmp]
+        # Each case logs to its own tracking DB (a copy of the world's migrated, empty one,
+        # outside the watched folder), so the run status a refusal leaves can be read.
+        self.db = tmp.parent / f"{tmp.name}-mlflow" / "mlflow.db"
+        self.db.parent.mkdir()
+        shutil.copy2(world / "mlflow.db", self.db)
+
+    def run_statuses(self) -> list[str]:
+        """``<name>: <status>`` of the runs in this case's tracking DB, the parent
+        ``pipeline <id>`` run as ``pipeline`` (none: the DB not written)."""
+        con = sqlite3.connect(self.db)
+        try:
+            rows = con.execute("SELECT name, status FROM runs").fetchall()
+        finally:
+            con.close()
+        return sorted(f"{name.split(' ')[0]}: {status}" for name, status in rows)
 
     def write_params(self, overrides: dict[str, Any]) -> None:
         self.params.write_text(yaml.safe_dump(_deep(GOOD, overrides), sort_keys=False))
@@ -227,7 +244,7 @@ def row(prepare: Callable[[Case], list[str]]) -> Callable[[Case], list[str]]:
 def _execute(case: Case, cmd: list[str], env: dict[str, str]) -> Outcome:
     before = _listing(*case.watched)
     res = subprocess.run(cmd, cwd=case.root, capture_output=True, text=True, timeout=300,
-                         env=env)
+                         env={**env, "MLFLOW_TRACKING_URI": f"sqlite:///{case.db}"})
     return Outcome(case, res, before, _listing(*case.watched))
 
 
@@ -248,6 +265,29 @@ def outcomes(request, tmp_path_factory, subprocess_env) -> dict[str, Outcome]:
         futures = {name: pool.submit(_execute, case, cmd, env)
                    for name, (case, cmd) in jobs.items()}
         return {name: f.result() for name, f in futures.items()}
+
+
+DOC = REPO_ROOT / "docs" / "bad_inputs.md"
+
+
+def test_each_row_leaves_the_run_status_the_doc_states(outcomes) -> None:
+    """docs/bad_inputs.md marks the rows whose check runs inside the stage's MLflow run with
+    "(MLflow: failed run)"; every other refusal leaves the tracking DB without a run. Each row
+    ran against its own DB: a marked row leaves the stage's run and its parent pipeline run,
+    both FAILED, and nothing else; an unmarked one no run at all."""
+    doc = DOC.read_text(encoding="utf-8").splitlines()
+    wrong = []
+    for name, outcome in outcomes.items():
+        lines = [ln for ln in doc if ln.startswith("|") and re.search(rf"`test_{name}`", ln)]
+        assert lines, f"row {name} is not in {DOC.name} (no `test_{name}` in a table row)"
+        stage = Path(outcome.res.args[1]).stem if outcome.res.args[0] == sys.executable \
+            else None
+        want = (sorted(["pipeline: FAILED", f"{stage}: FAILED"])
+                if "MLflow: failed run" in lines[0] else [])
+        got = outcome.case.run_statuses()
+        if got != want:
+            wrong.append(f"{name}: doc says {want or 'no run'}, the DB holds {got or 'no run'}")
+    assert not wrong, "\n".join(wrong)
 
 
 def _assert_names(line: str, *words: str) -> None:

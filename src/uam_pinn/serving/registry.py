@@ -289,7 +289,8 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
         reason = f"same model files as v{version}, not registered again; {reason}"
     decision = {"registered_version": int(version), "promoted": promote,
                 "previous_champion": None if champ_version is None else int(champ_version),
-                "score": score, "champion_score": None if champ_version is None else champ_score,
+                "score": score if np.isfinite(score) else None,
+                "champion_score": None if champ_version is None else champ_score,
                 "metric": metric, "reason": reason, "test_data_md5": data_digest}
     if existing is None:
         client.set_model_version_tag(name, version, "champion_decision", reason)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -105,12 +106,21 @@ def _register_needed(uri: str, model_dir: Path, forecaster: bool = False) -> boo
     from uam_pinn.serving import registry
 
     kind = registry.FORECASTER if forecaster else registry.ENSEMBLE
-    if registry.find_version(uri, registry.model_digest(model_dir), kind) is None:
+    version = registry.find_version(uri, registry.model_digest(model_dir), kind)
+    if version is None:
         return True
+    client = MlflowClient(uri)
     try:
-        MlflowClient(uri).get_model_version_by_alias(kind.name, registry.CHAMPION)
+        client.get_model_version_by_alias(kind.name, registry.CHAMPION)
     except MlflowException:
-        return True
+        # No champion: rerunning register promotes these files only if they have a finite
+        # score (a forecaster scored without a 5 s horizon never does; asking again each
+        # sync would only add register runs).
+        score = client.get_model_version(kind.name, str(version)).tags.get(kind.metric, "nan")
+        try:
+            return math.isfinite(float(score))
+        except ValueError:
+            return False
     return False
 
 
