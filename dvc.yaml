@@ -414,6 +414,7 @@ stages:
       - stages/conflict.py
       - data/encounters
       - models/pinn
+      - models/forecaster
       - src/uam_pinn/conflict
       - src/uam_pinn/evaluation
       - src/uam_pinn/models

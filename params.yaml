@@ -173,7 +173,7 @@ conflict:                   # P(loss of separation) scored against the simulated
   min_bin_count: 30         # bins with fewer encounters are not judged
   n_paths: 8
   imm_tune: true
-  models: [pinn]            # learned models scored besides constant velocity and the IMM
+  models: [pinn, forecaster]   # learned models scored besides constant velocity and the IMM
 
 tracking:
   required: false           # false: tracking server unreachable -> one warning, outputs still written

@@ -4,8 +4,9 @@
         --models-dir models --out-dir reports
 
 Fits constant velocity's Gaussian spread and tunes the IMM on the validation encounters, then
-forecasts both aircraft of every scored pair (CV + spread, IMM, and the one-step models named in
-``conflict.models``, rolled out), turns each pair's forecasts into P(LoS) per separation minimum
+forecasts both aircraft of every scored pair (CV + spread, IMM, and the models named in
+``conflict.models``: the paper's one-step models rolled out, the forecaster with its own
+rollout), turns each pair's forecasts into P(LoS) per separation minimum
 and scores them against the realised outcomes. Writes reports/metrics/conflict.json,
 reports/tables/conflict.{md,csv} and reports/figures/extra_conflict_reliability.png.
 """
@@ -23,6 +24,7 @@ import pandas as pd
 from uam_pinn import io
 from uam_pinn.conflict import evaluate as cf
 from uam_pinn.reporting import conflict as report
+from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
 from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
@@ -35,6 +37,11 @@ def _load(directory: Path, prefix: str) -> EncounterSet:
                                   pd.read_parquet(directory / f"{prefix}pairs.parquet"))
     keep = ~es.pairs["diverged"].to_numpy(bool)
     return es, keep
+
+
+def model_dir(models_dir: Path, name: str) -> Path:
+    """Where a model named in ``conflict.models`` lives (as the train stages write them)."""
+    return models_dir / name if name in ("pinn", "forecaster") else models_dir / "baselines" / name
 
 
 def _flat(a: np.ndarray) -> np.ndarray:
@@ -57,7 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         min_bin_count=c.min_bin_count, n_paths=c.n_paths, imm_tune=c.imm_tune,
         seed=params.base.seed)
     # Everything that can be refused is checked before any output is written.
-    models = {name: load_predictor(args.models_dir / name) for name in c.models}
+    models = {name: load_predictor(model_dir(args.models_dir, name))
+              for name in c.models if name != "forecaster"}
+    forecasters = {name: load_forecaster(model_dir(args.models_dir, name))
+                   for name in c.models if name == "forecaster"}
     test, keep = _load(args.encounters_dir, "")
     val, val_keep = _load(args.encounters_dir, "val_")
     with tracking.stage_run("conflict", {"base": params.base, "encounters": e, "conflict": c},
@@ -74,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         t1 = time.perf_counter()
         forecasts.update(cf.forecast_models(hist, models, settings))
         t_fc["models"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        forecasts.update(cf.forecast_forecasters(hist, forecasters, settings))
+        t_fc["forecasters"] = time.perf_counter() - t1
         outcomes = {lv: test.outcome(*sep)[keep]
                     for lv, sep in zip(test.level_names, test.separation)}
         res = cf.score(forecasts, outcomes, settings, origins=hist[:, -1, 0:3])

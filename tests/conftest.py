@@ -109,37 +109,50 @@ from pipeline import _pipeline_source, make_pipeline_copy, smoke  # noqa: E402,F
 def pytest_collection_modifyitems(config, items) -> None:
     """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like).
 
-    Under pytest-xdist (``-n 2 --dist loadgroup``, the default in pyproject.toml) the e2e tests
-    that use the session's smoke pipeline (``SMOKE_MODULES``) form one group, so one worker
-    runs them all, and they come first, so that worker starts on them at once while the other
-    runs the unit and integration tiers and then the other e2e files; every other test file is
-    a group of its own, so a module fixture (a simulated chunk, a trained model, a server) is
-    built once, not on both workers. Without xdist the order stays unit, integration, e2e.
+    Under pytest-xdist (``-n 2``, the default in pyproject.toml) the e2e tests that use the
+    session's smoke pipeline (``SMOKE_MODULES``) come first, so the worker that gets their
+    group (``pytest_xdist_make_scheduler`` below) starts on it at once while the other runs the
+    unit and integration tiers and then the other e2e files. Without xdist the order stays
+    unit, integration, e2e.
     """
     on_smoke, rest, other_e2e = [], [], []
     for item in items:
         parts = Path(str(item.fspath)).relative_to(REPO_ROOT / "tests").parts
         if parts and parts[0] in ("integration", "e2e"):
             item.add_marker(getattr(pytest.mark, parts[0]))
-        if parts and parts[0] == "e2e" and parts[-1] in SMOKE_MODULES:
-            item.add_marker(pytest.mark.xdist_group("e2e-smoke"))
-            on_smoke.append(item)
-        else:
-            item.add_marker(pytest.mark.xdist_group("/".join(parts)))
-            (other_e2e if parts and parts[0] == "e2e" else rest).append(item)
-    if _xdist_workers(config) > 0:
+        group = _group_of(item.nodeid)
+        (on_smoke if group == SMOKE_GROUP else
+         other_e2e if parts and parts[0] == "e2e" else rest).append(item)
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # only workers collect under xdist
         items[:] = on_smoke + rest + other_e2e
 
 
-#: e2e modules that use the ``smoke`` pipeline (or its snapshot): one xdist group.
+#: e2e modules that use the ``smoke`` pipeline (or its snapshot): one xdist work unit.
 SMOKE_MODULES = frozenset({"test_smoke.py", "test_reliability.py", "test_fresh_clone.py",
                            "test_ray.py"})
+SMOKE_GROUP = "e2e-smoke"
 
 
-def _xdist_workers(config) -> int:
-    """The number of xdist workers asked for (0: none, ``-n 0``, or xdist not installed)."""
-    try:
-        value = config.getoption("numprocesses")
-    except ValueError:
-        return 0
-    return value if isinstance(value, int) else (0 if value in (None, "0") else 2)
+def _group_of(nodeid: str) -> str:
+    """The xdist work unit of a test: the smoke group, else its file."""
+    path = nodeid.split("::", 1)[0]
+    parts = Path(path).parts
+    if len(parts) >= 2 and parts[-2] == "e2e" and parts[-1] in SMOKE_MODULES:
+        return SMOKE_GROUP
+    return path
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_xdist_make_scheduler(config, log):
+    """Work units for the two workers: the smoke e2e modules as one unit (they share the
+    session's smoke pipeline, built once), every other test file as one (its module fixtures
+    built once). xdist's own ``--dist loadgroup`` does not group on pytest 9.2 (it rewrites
+    node ids, which pytest no longer reads: pytest-xdist issue #1386), so the grouping is
+    done here, on the node ids as they are."""
+    from xdist.scheduler import LoadScopeScheduling
+
+    class ByWorkUnit(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return _group_of(nodeid)
+
+    return ByWorkUnit(config, log)

@@ -189,3 +189,27 @@ def test_cli_bad_inputs_exit_2(tmp_path, capsys) -> None:
     rc = cli.main(["conflict", "--model", str(tmp_path / "nope"), "--ownship", str(a),
                    "--intruder", str(a)])
     assert rc == 2
+
+
+@pytest.mark.parametrize("side_ft, expect_high", [(0.0, True), (30380.0, False)])
+def test_cli_with_a_forecaster_folder(tmp_path, capsys, side_ft, expect_high) -> None:
+    """A forecaster whose learned step is exactly 20 ft forward per 0.1 s (200 ft/s along its
+    own heading, no spread; tests/unit/test_forecaster.py): head-on 6,000 ft apart it closes
+    in 15 s (P near 1); the intruder 5 nmi to the side on a parallel track never does (P 0)."""
+    from test_forecaster import constant_increment_model
+
+    from uam_pinn.models.forecaster import save_forecaster
+
+    folder = save_forecaster(tmp_path / "forecaster", constant_increment_model(20.0, 0.0, 0.0))
+    a = _history_file(tmp_path / "a.parquet", [0, 0, -1000], [200, 0, 0])
+    if expect_high:
+        b = _history_file(tmp_path / "b.parquet", [6000, 0, -1000], [-200, 0, 0])
+    else:
+        b = _history_file(tmp_path / "b.parquet", [0, side_ft, -1000], [200, 0, 0])
+    rc = cli.main(["conflict", "--model", str(folder), "--ownship", str(a), "--intruder",
+                   str(b), "--horizon", "15"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    p = float(out.split("=")[1].split()[0])
+    assert (p > 0.9) if expect_high else (p < 0.01), out
+    assert "forecaster's sampled paths" in out

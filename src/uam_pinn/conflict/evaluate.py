@@ -21,6 +21,7 @@ from uam_pinn.conflict.probability import loss_of_separation
 from uam_pinn.evaluation.forecasts import OriginSet, model_forecast
 from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.models import kalman
+from uam_pinn.models.forecaster import Forecaster
 from uam_pinn.models.kinematic import Forecast, GaussianSpread, constant_velocity
 from uam_pinn.models.predictor import Predictor
 
@@ -96,6 +97,18 @@ def forecast_models(history: np.ndarray, models: dict[str, Predictor],
     for i, (name, model) in enumerate(models.items()):
         rng = np.random.default_rng([settings.seed, 0xC1, i])
         out[name] = model_forecast(model, origins, proto, rng, settings.n_paths, progress=False)
+    return out
+
+
+def forecast_forecasters(history: np.ndarray, forecasters: dict[str, Forecaster],
+                         settings: ConflictSettings) -> dict[str, Forecast]:
+    """The multi-step forecasters from the last ``history_s`` of each measured history (one
+    sampled path per member, as in the forecast protocol)."""
+    out = {}
+    for i, (name, model) in enumerate(forecasters.items()):
+        rng = np.random.default_rng([settings.seed, 0xC2, i])
+        hist = history[:, -model.feature.n_samples:]
+        out[name] = model.rollout(hist, settings.horizons_s, rng=rng).forecast
     return out
 
 

@@ -458,8 +458,8 @@ class ConflictParams(_Section):
     min_bin_count: Annotated[int, Field(ge=1)] = 30
     n_paths: Annotated[int, Field(ge=2, le=1000)] = 8
     imm_tune: bool = True
-    models: Annotated[list[Literal["pinn", "physics_free", "standard_nn", "gmr"]],
-                      Field(max_length=4)] = ["pinn"]
+    models: Annotated[list[Literal["pinn", "physics_free", "standard_nn", "gmr", "forecaster"]],
+                      Field(max_length=5)] = ["pinn", "forecaster"]
 
 
 class TrackingParams(_Section):

@@ -166,6 +166,16 @@ def _history(path: Path) -> tuple[np.ndarray, float]:
     return values[:, 1:], dt
 
 
+def _format_of(folder: Path) -> str | None:
+    """The ``format`` of a model folder's config.json (None when it has none)."""
+    import json
+
+    try:
+        return json.loads((folder / "config.json").read_text(encoding="utf-8")).get("format")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def conflict(model_ref: str, own_path: Path, intruder_path: Path, horizon_s: float,
              h_min_ft: float, v_min_ft: float, step_s: float = 0.5) -> str:
     """P(loss of separation) of two aircraft from their measured histories; one text line per
@@ -205,13 +215,19 @@ def conflict(model_ref: str, own_path: Path, intruder_path: Path, horizon_s: flo
         fc = kalman.imm_forecast(hist, dt_o, h)
         note = "imm: default ImmConfig"
     else:
+        from uam_pinn.models import forecaster as fcm
         from uam_pinn.models.loading import load_predictor
 
         path = Path(model_ref)
         if not path.is_dir():
             raise ValueError(f"--model {model_ref}: give cv, imm or a model folder")
-        fc = cf.forecast_models(hist, {"model": load_predictor(path)}, settings)["model"]
-        note = f"{model_ref}: rolled out"
+        if _format_of(path) == fcm.FORMAT:
+            fc = cf.forecast_forecasters(hist, {"model": fcm.load_forecaster(path)},
+                                         settings)["model"]
+            note = f"{model_ref}: the forecaster's sampled paths"
+        else:
+            fc = cf.forecast_models(hist, {"model": load_predictor(path)}, settings)["model"]
+            note = f"{model_ref}: rolled out"
     if not np.all(np.isfinite(fc.pos_mean)):
         raise ValueError(f"--model {model_ref}: the forecast diverged (non-finite positions)")
     est = loss_of_separation(cf._take(fc, 0), cf._take(fc, 1), times_s=h, h_min_ft=h_min_ft,
@@ -256,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--allow-extra-columns", action="store_true",
                    help="drop request columns other than the 12 states instead of HTTP 400")
     c = sub.add_parser("conflict", help="probability that two aircraft lose separation")
-    c.add_argument("--model", required=True, help="cv, imm or a model folder")
+    c.add_argument("--model", required=True, help="cv, imm or a model folder (the PINN, a "
+                   "baseline or the forecaster)")
     c.add_argument("--ownship", required=True, type=Path, help="measured history (t + states)")
     c.add_argument("--intruder", required=True, type=Path)
     c.add_argument("--horizon", type=float, default=15.0, metavar="SECONDS")
