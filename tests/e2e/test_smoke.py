@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -298,33 +297,24 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
         server.wait(timeout=30)
 
 
-def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(smoke: dict[str, Any],
+def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(make_pipeline_copy,
                                                              tmp_path: Path) -> None:
-    """The README's sharing commands: a directory remote added and committed (in a clone of
-    the smoke repo that carries its results, dvc.lock and the small report files, as the
-    repository does), `dvc push` of the smoke pipeline's outputs, a fresh `git clone` and
-    `dvc pull` there, after which `dvc status` is clean without recomputing anything (no stage
-    runs: the lock's outputs are in place). The smoke workspace pushes through a local-only
-    remote entry (.dvc/config.local), so its tracked files stay as they are."""
-    _ok(smoke["repro"])
-    root, env = smoke["root"], smoke["env"]
+    """The README's sharing commands: a directory remote, `dvc push` of a clean smoke
+    pipeline's outputs, a fresh `git clone` and `dvc pull` there, after which `dvc status` is
+    clean without recomputing anything (no stage runs: the lock's outputs are in place)."""
+    root, env = make_pipeline_copy("remote")
+    _ok(_run(["dvc", "repro"], root, env, timeout=900))
     store = tmp_path / "dvc-store"
     git = ["git", "-c", "commit.gpgsign=false"]
-    origin = tmp_path / "origin"
-    _ok(_run(git + ["clone", "-q", str(root), str(origin)], tmp_path, env))
-    for rel in ["dvc.lock"] + [p.relative_to(root).as_posix()
-                               for p in (root / "reports").rglob("*") if p.is_file()]:
-        (origin / rel).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(root / rel, origin / rel)
-    _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], origin, env))
-    _ok(_run(git + ["add", "dvc.lock", ".dvc/config", "reports"], origin, env))
-    _ok(_run(git + ["commit", "-q", "-m", "results"], origin, env))
-    _ok(_run(["dvc", "remote", "add", "--local", "shared", str(store)], root, env))
-    assert not _ok(_run(["git", "status", "--porcelain", ".dvc"], root, env)).strip()
-    _ok(_run(["dvc", "push", "-r", "shared"], root, env))
+    _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], root, env))
+    _ok(_run(git + ["checkout", "-q", "-b", "shared-results"], root, env))
+    # as in the repository: dvc.lock and the small report files (cache: false) in git
+    _ok(_run(git + ["add", "dvc.lock", ".dvc/config", "reports"], root, env))
+    _ok(_run(git + ["commit", "-q", "-m", "results"], root, env))
+    _ok(_run(["dvc", "push"], root, env))
     assert any(store.rglob("*")), "nothing pushed"
     clone = tmp_path / "clone"
-    _ok(_run(["git", "clone", "-q", str(origin), str(clone)], tmp_path, env))
+    _ok(_run(["git", "clone", "-q", str(root), str(clone)], tmp_path, env))
     assert not (clone / "data" / "processed" / "train.parquet").exists()
     _ok(_run(["dvc", "pull"], clone, env))
     assert (clone / "data" / "processed" / "train.parquet").is_file()
