@@ -10,6 +10,7 @@ sigma = sqrt(variance), sigma_combined^2 = sigma_epistemic^2 + sigma_aleatoric^2
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import math
@@ -19,6 +20,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +51,42 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def scoring_server(model_uri: str, cwd: Path, env: dict[str, str]) -> Iterator[str]:
+    """A real ``mlflow models serve`` of ``model_uri`` on 127.0.0.1 (its log in
+    ``cwd/server.log``); yields its base URL once ``/ping`` answers; stopped on exit."""
+    port = _free_port()
+    log_path = cwd / "server.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [str(VENV_BIN / "mlflow"), "models", "serve", "-m", model_uri, "--env-manager",
+             "local", "-h", "127.0.0.1", "-p", str(port)],
+            cwd=cwd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+        base = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + 90
+            while True:
+                try:
+                    if requests.get(f"{base}/ping", timeout=2).status_code == 200:
+                        break
+                except requests.RequestException:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"scoring server not up (rc {proc.poll()}):\n"
+                                + log_path.read_text(errors="replace")[-4000:])
+                time.sleep(0.5)
+            yield base
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            except ProcessLookupError:
+                pass
 
 
 def _run_register_stage(tmp: Path, uri: str, model_dir: Path, out: Path) -> int:
@@ -96,40 +134,13 @@ def served(tmp_path_factory, subprocess_env):
             mp.delenv(name, raising=False)
         mp.setenv("MLFLOW_TRACKING_URI", uri)
         assert _run_register_stage(tmp, uri, model_dir, tmp / "register.json") == 0
-        port = _free_port()
-        log_path = tmp / "server.log"
-        log = log_path.open("wb")
-        proc = subprocess.Popen(
-            [str(VENV_BIN / "mlflow"), "models", "serve", "-m",
-             f"models:/{serving.REGISTERED_NAME}@{serving.CHAMPION}", "--env-manager", "local",
-             "-h", "127.0.0.1", "-p", str(port)],
-            cwd=tmp, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-            env=subprocess_env(MLFLOW_TRACKING_URI=uri, OMP_NUM_THREADS="1"))
-        base = f"http://127.0.0.1:{port}"
         try:
-            deadline = time.monotonic() + 90
-            while True:
-                try:
-                    if requests.get(f"{base}/ping", timeout=2).status_code == 200:
-                        break
-                except requests.RequestException:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"scoring server not up (rc {proc.poll()}):\n"
-                                + log_path.read_text(errors="replace")[-4000:])
-                time.sleep(0.5)
-            yield {"tmp": tmp, "uri": uri, "url": base, "model_dir": model_dir,
-                   "register": json.loads((tmp / "register.json").read_text())}
+            with scoring_server(f"models:/{serving.REGISTERED_NAME}@{serving.CHAMPION}", tmp,
+                                subprocess_env(MLFLOW_TRACKING_URI=uri,
+                                               OMP_NUM_THREADS="1")) as base:
+                yield {"tmp": tmp, "uri": uri, "url": base, "model_dir": model_dir,
+                       "register": json.loads((tmp / "register.json").read_text())}
         finally:
-            try:
-                os.killpg(proc.pid, signal.SIGTERM)
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-            except ProcessLookupError:
-                pass
-            log.close()
             import mlflow
 
             mlflow.set_tracking_uri(None)  # log_ensemble set the global URI; undo it

@@ -14,11 +14,8 @@ path the served model wraps; seeded, so equal to round-off).
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +26,7 @@ import yaml
 from test_forecaster import random_forecaster, turning_history
 from test_model_digest import _save as save_tiny_ensemble
 from test_pinn import segments_frame
-from test_serving import _free_port
+from test_serving import scoring_server
 
 from uam_pinn import load_forecaster
 from uam_pinn.data.schema import STATES
@@ -77,41 +74,15 @@ def served(tmp_path_factory, subprocess_env):
                                                      "tracking": {"required": True}}))
     uri = f"sqlite:///{tmp / 'mlflow.db'}"
     assert _register(tmp, uri, tmp / "register.json", crps=5.0) == 0
-    port = _free_port()
-    log_path = tmp / "server.log"
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [str(VENV_BIN / "mlflow"), "models", "serve", "-m", URI, "--env-manager", "local",
-             "-h", "127.0.0.1", "-p", str(port)],
-            cwd=tmp, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-            env=subprocess_env(MLFLOW_TRACKING_URI=uri, OMP_NUM_THREADS="1"))
-        base = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + 90
-            while True:
-                try:
-                    if requests.get(f"{base}/ping", timeout=2).status_code == 200:
-                        break
-                except requests.RequestException:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"scoring server not up (rc {proc.poll()}):\n"
-                                + log_path.read_text(errors="replace")[-4000:])
-                time.sleep(0.5)
+    try:
+        with scoring_server(URI, tmp, subprocess_env(MLFLOW_TRACKING_URI=uri,
+                                                     OMP_NUM_THREADS="1")) as base:
             yield {"tmp": tmp, "uri": uri, "url": base, "model_dir": tmp / "forecaster",
                    "register": json.loads((tmp / "register.json").read_text())}
-        finally:
-            try:
-                os.killpg(proc.pid, signal.SIGTERM)
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-            except ProcessLookupError:
-                pass
-            import mlflow
+    finally:
+        import mlflow
 
-            mlflow.set_tracking_uri(None)
+        mlflow.set_tracking_uri(None)
 
 
 HIST = turning_history(2, seconds=1.2, seed=9)  # (2, 241, 12): more than the 201 needed

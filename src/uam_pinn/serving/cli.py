@@ -65,6 +65,19 @@ def _write(frame: pd.DataFrame, path: Path) -> None:
             frame.to_parquet(tmp, index=False)
 
 
+def _load(loader, model_ref: str, what: str):
+    """``loader(model_ref)``, MLflow's own errors (unknown model, alias, run) as one line."""
+    try:
+        return loader(model_ref)
+    except Exception as err:  # noqa: BLE001 - MLflow's exceptions share no narrower base
+        if not type(err).__module__.startswith("mlflow"):
+            raise
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise ValueError(f"{model_ref}: cannot load the {what} from MLflow ({first}); give a "
+                         f"{what} folder or an existing models:/NAME@ALIAS or "
+                         "models:/NAME/VERSION URI") from None
+
+
 def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: float | None,
             dt_s: float | None) -> int:
     from uam_pinn.data.schema import STATES
@@ -78,15 +91,7 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
         states = check_states(_read(input_path))
     except ValueError as err:  # name the file the user gave, whatever the check found
         raise ValueError(err if str(input_path) in str(err) else f"{input_path}: {err}") from None
-    try:
-        model = load_ensemble(model_ref)
-    except Exception as err:  # noqa: BLE001 - MLflow's own errors (unknown model, alias, run)
-        if not type(err).__module__.startswith("mlflow"):
-            raise
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
-        raise ValueError(f"{model_ref}: cannot load the model from MLflow ({first}); give a "
-                         "model folder or an existing models:/NAME@ALIAS or models:/NAME/VERSION "
-                         "URI") from None
+    model = _load(load_ensemble, model_ref, "model")
     if rollout_s is None:
         _write(prediction_frame(model.predict(states)), output_path)
         return len(states)
@@ -118,14 +123,7 @@ def forecast(model_ref: str, input_path: Path, output_path: Path, horizons: str,
 
     hz = forecasts.parse_horizons(horizons)  # before any file is read
     frame = _read(input_path)
-    try:
-        model = load_forecaster(model_ref)
-    except Exception as err:  # noqa: BLE001 - MLflow's own errors (unknown model, alias, run)
-        if not type(err).__module__.startswith("mlflow"):
-            raise
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
-        raise ValueError(f"{model_ref}: cannot load the forecaster from MLflow ({first}); give "
-                         "a forecaster folder or an existing models:/NAME@ALIAS URI") from None
+    model = _load(load_forecaster, model_ref, "forecaster")
     try:
         hist, ids = forecasts.histories_from_table(frame, model.feature.n_samples,
                                                    model.feature.dt_s)
