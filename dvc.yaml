@@ -127,8 +127,15 @@ stages:
     deps:
       - stages/train_pinn.py
       - src/uam_pinn/data/filtering.py
-      - src/uam_pinn/training
-      - src/uam_pinn/models
+      - src/uam_pinn/training/ensemble.py
+      - src/uam_pinn/training/loop.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/store.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -167,8 +174,18 @@ stages:
     deps:
       - stages/train_baselines.py
       - src/uam_pinn/data/filtering.py
-      - src/uam_pinn/training
-      - src/uam_pinn/models
+      - src/uam_pinn/training/ensemble.py
+      - src/uam_pinn/training/loop.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/gmr.py
+      - src/uam_pinn/models/naive.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/predictor.py
+      - src/uam_pinn/models/store.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -206,8 +223,15 @@ stages:
     cmd: python stages/train_forecaster.py --params params.yaml --data-dir data/processed --out-dir models/forecaster --reports-dir reports
     deps:
       - stages/train_forecaster.py
-      - src/uam_pinn/training
-      - src/uam_pinn/models
+      - src/uam_pinn/training/forecaster.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/forecaster.py
+      - src/uam_pinn/models/kinematic.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/store.py
       - src/uam_pinn/physics
       - src/uam_pinn/data/filtering.py
       - src/uam_pinn/data/pairs.py
@@ -215,7 +239,7 @@ stages:
       - src/uam_pinn/data/validate.py
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
-      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/forecaster_config.py
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
@@ -234,6 +258,46 @@ stages:
     plots:
       - reports/plots/forecaster_loss.csv:
           cache: false
+  train_forecaster_plan:
+    cmd: python stages/train_forecaster.py --params params.yaml --data-dir data/processed --out-dir models/forecaster_plan --reports-dir reports --plan
+    deps:
+      - stages/train_forecaster.py
+      - src/uam_pinn/training/forecaster.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/forecaster.py
+      - src/uam_pinn/models/kinematic.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/store.py
+      - src/uam_pinn/physics
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/pipeline/forecaster_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - data/processed/train.parquet
+      - data/processed/val.parquet
+    params:
+      - base
+      - forecaster
+      - forecaster_plan
+    outs:
+      - models/forecaster_plan
+    metrics:
+      - reports/metrics/train_forecaster_plan.json:
+          cache: false
+    plots:
+      - reports/plots/forecaster_plan_loss.csv:
+          cache: false
   evaluate:
     cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
     deps:
@@ -242,7 +306,15 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/evaluation
-      - src/uam_pinn/models
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/gmr.py
+      - src/uam_pinn/models/loading.py
+      - src/uam_pinn/models/naive.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/predictor.py
+      - src/uam_pinn/models/store.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -353,6 +425,7 @@ stages:
       - models/pinn
       - models/baselines
       - models/forecaster
+      - models/forecaster_plan
     params:
       - base
       - forecast

@@ -119,7 +119,8 @@ forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1
   unroll: 5                 # steps unrolled per training sequence (its own predictions fed back)
   step_decay: 1.0           # weight of unroll step k: step_decay^k
   beta: 0.0                 # beta-NLL exponent (0 = plain Gaussian NLL)
-  origins_stride_s: 0.2     # training sequences every 0.2 s of each training segment
+  origins_stride_s: 0.3     # training sequences every 0.3 s of each training segment (0.2 s: 285 s
+                            # per model; cut to fit the two forecasters into the 30-minute repro)
   patience: 3
   max_val_sequences: 20000
   noise:                    # injected into the measured inputs during training (sensor scale)
@@ -129,6 +130,10 @@ forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1
     rate_rps: 0.002
     angle_rad: 0.001
   threads: 0                # torch threads (0 = torch default)
+
+forecaster_plan:            # the plan model (stage train_forecaster_plan): the forecaster above, also
+                            # fed the flight plan (ref_*: the reference the controller tracks)
+  lookahead_s: [0.0, 0.5, 1.0, 2.0]   # plan points each learned step sees, after its start
 
 forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
   origin_step_s: 2.0        # a forecast origin every 2 s of each test / OOD segment (0.5 s: the two
@@ -172,6 +177,8 @@ conflict:                   # P(loss of separation) scored against the simulated
   detection: 0.9            # false-alert rate reported at this detection rate
   min_bin_count: 30         # bins with fewer encounters are not judged
   n_paths: 8
+  max_members: 10           # one-step ensembles (the PINN) roll out their first 10 members here
+                            # (50: 180 s of the stage, cut for the 30-minute budget)
   imm_tune: true
   models: [pinn, forecaster]   # learned models scored besides constant velocity and the IMM
 

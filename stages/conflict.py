@@ -23,12 +23,12 @@ import pandas as pd
 
 from uam_pinn import io
 from uam_pinn.conflict import evaluate as cf
-from uam_pinn.reporting import conflict as report
 from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
 from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.reporting import conflict as report
 from uam_pinn.sim.encounters import EncounterSet
 
 
@@ -61,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         horizon_s=e.horizon_s, step_s=c.step_s, dt_s=params.base.dt_s, history_s=e.history_s,
         fit_window_s=c.fit_window_s, separation=tuple((s.h_ft, s.v_ft) for s in e.separation),
         n_samples=c.n_samples, band=c.band, n_bins=c.n_bins, detection=c.detection,
-        min_bin_count=c.min_bin_count, n_paths=c.n_paths, imm_tune=c.imm_tune,
+        min_bin_count=c.min_bin_count, n_paths=c.n_paths, max_members=c.max_members,
+        imm_tune=c.imm_tune,
         seed=params.base.seed)
     # Everything that can be refused is checked before any output is written.
     models = {name: load_predictor(model_dir(args.models_dir, name))
@@ -100,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                                "total": time.perf_counter() - t0},
                    "settings": {"horizon_s": settings.horizon_s, "step_s": settings.step_s,
                                 "n_samples": settings.n_samples,
+                                "max_members": settings.max_members,
                                 "separation": [list(s) for s in settings.separation]}}
         report.write_outputs(summary, args.out_dir)
         io.write_json(args.out_dir / "metrics" / "conflict.json", summary)

@@ -4,7 +4,9 @@
         --out-dir reports
 
 Fits the kinematic baselines' spreads and tunes the IMM on the validation split, then scores
-every forecaster on the test and OOD splits (docs/design.md, "Evaluation protocol"). Writes
+every forecaster on the test and OOD splits (the plan model `forecaster_plan` also sees each
+origin's flight plan; both forecasters also as `<name>_recal`, their variance rescaled per
+horizon and axis on validation) (docs/design.md, "Evaluation protocol"). Writes
 reports/metrics/forecast.json, reports/tables/forecast.md and forecast_ood.md,
 reports/plots/forecast_error_vs_horizon{,_ood}.csv and
 reports/figures/extra_forecast_error_vs_horizon.png.
@@ -62,7 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     # Everything that can be refused is checked before any output is written.
     loaded = suite.load_models(args.models_dir, args.data_dir / "scaler.json")
     models = {name: loaded[name] for name in ROLLED}
-    forecasters = {"forecaster": load_forecaster(args.models_dir / "forecaster")}
+    forecasters = {name: load_forecaster(args.models_dir / name)
+                   for name in ("forecaster", "forecaster_plan")}
+    n_plan = fcs.plan_samples_needed(forecasters, settings.protocol)
     frames = {split: _read(args.data_dir / f"{split}.parquet") for split in ("val", "test", "ood")}
     train_path = args.data_dir / "train.parquet"
     open_segments(train_path, ("u_true", "v_true", "w_true"))
@@ -71,13 +75,17 @@ def main(argv: list[str] | None = None) -> int:
     with tracking.stage_run("forecast", {"base": params.base, "forecast": f},
                             required=params.tracking.required) as run:
         t0 = time.perf_counter()
-        origins = {split: fcs.origin_set(df, settings.protocol) for split, df in frames.items()}
+        origins = {split: fcs.origin_set(df, settings.protocol, n_plan)
+                   for split, df in frames.items()}
         del frames
         spreads, imm_cfg, chosen = fcs.fit_on_validation(origins["val"], settings)
+        scales, chosen["recalibration"] = fcs.fit_recalibration(origins["val"], forecasters,
+                                                                settings)
         splits = {}
         for split in ("test", "ood"):
             splits[split], _ = fcs.forecast_split(origins[split], models, spreads, imm_cfg,
-                                                  envelope, settings, split, forecasters)
+                                                  envelope, settings, split, forecasters,
+                                                  scales)
         result = fcs.ForecastResult(splits=splits, chosen=chosen,
                                     horizons_s=settings.protocol.horizons_s, envelope=envelope)
         summary = fc_report.summarise(result, settings)

@@ -23,7 +23,6 @@ from uam_pinn.reporting import plots
 from uam_pinn.sim import summary
 from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_datasets
 
-
 RESPONSE_HEADER = (
     "# Turbulence response of the simulated segments\n\n"
     "Per regime x turbulence level: `std_X std_Y std_Z` (lbf) and `std_L std_M std_N` (ft*lbf) "

@@ -526,3 +526,23 @@ def test_two_saves_of_one_gmr_are_byte_identical(tmp_path: Path) -> None:
     model.save(tmp_path / "b")
     for name in ("gmr.npz", "config.json"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def test_first_members_is_the_same_members_weights_unchanged(processed: Path, tmp_path: Path) -> None:
+    params = parse_params({"model": {"hidden": [8, 8]}, "ensemble": {"members": 3, "shards": 1},
+                           "train": {"epochs": 1, "batch_size": 32, "stride": 4,
+                                     "n_segments": 6, "device": "cpu", "threads": 1}})
+    out = tmp_path / "pf"
+    fit.train_ensemble(train_config.physics_free_spec(params), processed, out, tmp_path / "ckpt")
+    full = load_predictor(out)
+    states = segments_frame(2, 5, seed=33)[list(STATES)].to_numpy()
+    two = full.first_members(2)
+    assert two.n_members == 2 and two.config["members"] == 2 and full.n_members == 3
+    mean3, var3 = full.member_outputs(states)
+    mean2, var2 = two.member_outputs(states)
+    np.testing.assert_array_equal(mean2, mean3[:2])
+    np.testing.assert_array_equal(var2, var3[:2])
+    assert not np.array_equal(mean3[2], mean3[0])  # the members differ: the slice matters
+    assert full.first_members(3) is full and full.first_members(10) is full
+    with pytest.raises(ValueError, match="at least one member"):
+        full.first_members(0)

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from uam_pinn.data.schema import STATE_DOTS, STATES
+from uam_pinn.data.schema import PLAN, STATE_DOTS, STATES
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.models.predictor import Prediction, Predictor
@@ -120,3 +120,19 @@ def test_forecast_split_scores_every_baseline_and_model() -> None:
     iv = fcs.interval_vs(res, "drift", "constant_velocity", 1, settings)
     assert np.isfinite(iv.estimate) and iv.lo <= iv.estimate <= iv.hi
     assert fcs.best_naive(res, 1) in fcs.KINEMATIC
+
+
+def test_origin_set_plan_windows_start_at_the_origin_and_hold_the_end() -> None:
+    df = _frame()
+    for i, c in enumerate(PLAN):  # the plan value codes its sample index and column
+        df[c] = df.groupby("segment_id").cumcount() + 10_000 * i
+    plain = fcs.origin_set(df, CFG)
+    assert plain.plan is None
+    o = fcs.origin_set(df, CFG, plan_samples=300)
+    assert o.plan.shape == (len(o), 300, 7)
+    np.testing.assert_array_equal(o.plan[:, 0, 0], o.origin_index)       # sample 0: the origin
+    np.testing.assert_array_equal(o.plan[:, 299, 0], np.minimum(o.origin_index + 299, 800))
+    np.testing.assert_array_equal(o.plan[0, 5, :], 200 + 5 + 10_000 * np.arange(7))
+    sub = o.take(np.array([1, 3]))
+    np.testing.assert_array_equal(sub.plan, o.plan[[1, 3]])
+    assert plain.take(np.array([0])).plan is None

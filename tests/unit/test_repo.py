@@ -219,6 +219,10 @@ def test_library_code_never_reads_params_yaml() -> None:
                         f"{path}: library code calls load_params")
 
 
+#: train_forecaster.py reads ``forecaster_plan`` only with ``--plan`` (stage train_forecaster_plan).
+FLAG_SECTIONS = {"--plan": {"forecaster_plan"}}
+
+
 @pytest.mark.parametrize("stage_name", STAGE_NAMES)
 def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
     """Every params section a stage reads (``params.<section>``) is in its dvc.yaml ``params``,
@@ -236,6 +240,10 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
             and n.attr in Params.model_fields}
     listed = {(e if isinstance(e, str) else next(iter(e))).split(".")[0]
               for e in stage.get("params", [])}
+    # sections a script reads only when its command carries a flag (one script, two stages)
+    for flag, sections in FLAG_SECTIONS.items():
+        if flag not in stage["cmd"].split():
+            used -= sections
     if not names:  # a stage without params (report): it must not claim any in dvc.yaml
         assert not listed, f"{stage_name}: lists params {sorted(listed)} but never loads them"
         return

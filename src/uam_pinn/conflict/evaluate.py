@@ -23,7 +23,7 @@ from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.models import kalman
 from uam_pinn.models.forecaster import Forecaster
 from uam_pinn.models.kinematic import Forecast, GaussianSpread, constant_velocity
-from uam_pinn.models.predictor import Predictor
+from uam_pinn.models.predictor import EnsemblePredictor, Predictor
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,6 +43,7 @@ class ConflictSettings:
     detection: float = 0.9
     min_bin_count: int = 30
     n_paths: int = 8
+    max_members: int = 10            # one-step ensembles roll out their first max_members
     imm_tune: bool = True
     seed: int = 0
 
@@ -96,6 +97,8 @@ def forecast_models(history: np.ndarray, models: dict[str, Predictor],
     out = {}
     for i, (name, model) in enumerate(models.items()):
         rng = np.random.default_rng([settings.seed, 0xC1, i])
+        if isinstance(model, EnsemblePredictor):
+            model = model.first_members(settings.max_members)
         out[name] = model_forecast(model, origins, proto, rng, settings.n_paths, progress=False)
     return out
 

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from uam_pinn.data.schema import STATE_DOTS, STATES, TRUE_STATES
+from uam_pinn.data.schema import PLAN, STATE_DOTS, STATES, TRUE_STATES
 from uam_pinn.evaluation import bootstrap
 from uam_pinn.evaluation.forecast_metrics import Envelope, ForecastScores, score
 from uam_pinn.evaluation.protocol import (
@@ -36,9 +36,10 @@ from uam_pinn.evaluation.protocol import (
     origin_indices,
     valid_mask,
 )
+from uam_pinn.evaluation.recalibration import VarianceScale
 from uam_pinn.models import kalman, kinematic
-from uam_pinn.models.kinematic import Forecast, GaussianSpread, forecast_from_states
 from uam_pinn.models.forecaster import Forecaster
+from uam_pinn.models.kinematic import Forecast, GaussianSpread, forecast_from_states
 from uam_pinn.models.predictor import EnsemblePredictor, Predictor
 from uam_pinn.physics.frames import body_to_ned
 
@@ -46,7 +47,9 @@ from uam_pinn.physics.frames import body_to_ned
 KINEMATIC = {"constant_velocity": kinematic.constant_velocity,
              "constant_acceleration": kinematic.constant_acceleration,
              "constant_turn": kinematic.constant_turn}
-FORECAST_COLUMNS = ("segment_id", "t", "regime") + STATES + TRUE_STATES + STATE_DOTS
+#: Suffix of a recalibrated forecaster's row.
+RECAL = "_recal"
+FORECAST_COLUMNS = ("segment_id", "t", "regime") + STATES + TRUE_STATES + STATE_DOTS + PLAN
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,6 +76,8 @@ class OriginSet:
         truth_vel_ned: (N, H, 3) true NED velocity (ft/s), NaN where not valid.
         segment_ids, origin_index, regime: (N,) labels.
         accel: (N,) |true body-axis acceleration| (u_dot, v_dot, w_dot) at the origin (ft/s^2).
+        plan: (N, P, 7) the flight plan (``data.schema.PLAN``) from the origin on, 200 Hz,
+            held at the segment's last sample beyond its end; None unless asked for.
     """
 
     history: np.ndarray
@@ -82,16 +87,20 @@ class OriginSet:
     origin_index: np.ndarray
     regime: np.ndarray
     accel: np.ndarray
+    plan: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.segment_ids)
 
     def take(self, idx: np.ndarray) -> OriginSet:
-        return OriginSet(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+        return OriginSet(*(None if getattr(self, f) is None else getattr(self, f)[idx]
+                           for f in self.__dataclass_fields__))
 
 
-def origin_set(df: pd.DataFrame, cfg: ProtocolConfig) -> OriginSet:
-    """All forecast origins of a split's DataFrame (rows of a segment contiguous, in time)."""
+def origin_set(df: pd.DataFrame, cfg: ProtocolConfig, plan_samples: int = 0) -> OriginSet:
+    """All forecast origins of a split's DataFrame (rows of a segment contiguous, in time);
+    with ``plan_samples`` > 0 also each origin's flight plan, that many samples from the
+    origin on (the plan model's input; ``df`` must hold the ``ref_*`` columns)."""
     hs = horizon_steps(cfg)
     parts: dict[str, list] = {k: [] for k in OriginSet.__dataclass_fields__}
     for sid, seg in df.groupby("segment_id", sort=True):
@@ -114,10 +123,21 @@ def origin_set(df: pd.DataFrame, cfg: ProtocolConfig) -> OriginSet:
         parts["regime"].append(np.full(len(org), str(seg["regime"].iloc[0]), dtype=object))
         dots = seg[[STATE_DOTS[3], STATE_DOTS[4], STATE_DOTS[5]]].to_numpy(np.float64)
         parts["accel"].append(np.linalg.norm(dots[org], axis=1))
+        if plan_samples > 0:
+            ref = seg[list(PLAN)].to_numpy(np.float64)
+            parts["plan"].append(ref[np.minimum(org[:, None] + np.arange(plan_samples), n - 1)])
     if not parts["history"]:
         raise ValueError(f"no segment is long enough for one forecast origin "
                          f"({cfg.history_s:g} s history + {min(cfg.horizons_s):g} s horizon)")
-    return OriginSet(**{k: np.concatenate(v) for k, v in parts.items()})
+    return OriginSet(**{k: np.concatenate(v) if v else None for k, v in parts.items()})
+
+
+def plan_samples_needed(forecasters: dict[str, Forecaster], cfg: ProtocolConfig) -> int:
+    """Plan samples from the origin that the plan models need (0 without one): the longest
+    horizon plus the longest lookahead."""
+    need = [int(horizon_steps(cfg).max()) + int(f.feature.plan_offsets.max()) + 1
+            for f in forecasters.values() if f.uses_plan]
+    return max(need, default=0)
 
 
 def _record_rollout(model: Predictor, s0: np.ndarray, record: np.ndarray,
@@ -234,14 +254,43 @@ def fit_on_validation(val: OriginSet, settings: ForecastSettings
     return spreads, tuned.config, chosen
 
 
+def forecaster_forecast(name: str, model: Forecaster, origins: OriginSet, cfg: ProtocolConfig,
+                        rng: np.random.Generator) -> Forecast:
+    """A multi-step forecaster's own rollout from the last ``history_s`` of each origin's
+    measured history (and its flight plan, for a plan model), one sampled path per member."""
+    hist = origins.history[:, -model.feature.n_samples:]
+    plan = origins.plan if model.uses_plan else None
+    if model.uses_plan and plan is None:
+        raise ValueError(f"forecaster {name!r} takes the flight plan; build the origins "
+                         "with plan_samples (plan_samples_needed)")
+    return model.rollout(hist, cfg.horizons_s, rng=rng, flight_plan=plan).forecast
+
+
+def fit_recalibration(val: OriginSet, forecasters: dict[str, Forecaster],
+                      settings: ForecastSettings) -> tuple[dict[str, VarianceScale], dict]:
+    """Per-horizon, per-axis variance factors of each multi-step forecaster, fitted on its
+    validation forecasts (``evaluation.recalibration``)."""
+    scales, chosen = {}, {}
+    for i, (name, model) in enumerate(forecasters.items()):
+        rng = np.random.default_rng([settings.seed, 0xCA, i])
+        fc = forecaster_forecast(name, model, val, settings.protocol, rng)
+        scales[name] = VarianceScale.fit(fc, val.truth[..., 0:3], settings.level)
+        chosen[name] = {"level": settings.level,
+                        "variance_factor_NED": scales[name].factor.tolist()}
+    return scales, chosen
+
+
 def forecast_split(origins: OriginSet, models: dict[str, Predictor],
                    spreads: dict[str, GaussianSpread], imm_cfg: kalman.ImmConfig,
                    envelope: Envelope, settings: ForecastSettings, split: str,
-                   forecasters: dict[str, Forecaster] | None = None
+                   forecasters: dict[str, Forecaster] | None = None,
+                   scales: dict[str, VarianceScale] | None = None
                    ) -> tuple[SplitForecasts, dict[str, Forecast]]:
     """Every forecaster on one split's origins, scored against the truth: the baselines, the
     one-step ``models`` rolled out, and the multi-step ``forecasters`` (their own rollout from
-    the last ``history_s`` of each origin's measured history, one sampled path per member)."""
+    the last ``history_s`` of each origin's measured history, one sampled path per member);
+    with ``scales``, also each forecaster recalibrated (``<name>_recal``: the same means, the
+    validation-fitted variance factors)."""
     p = settings.protocol
     truth = origins.truth
     forecasts: dict[str, Forecast] = {}
@@ -261,9 +310,10 @@ def forecast_split(origins: OriginSet, models: dict[str, Predictor],
     for i, (name, fc_model) in enumerate((forecasters or {}).items()):
         t0 = time.perf_counter()
         rng = np.random.default_rng([settings.seed, 0xFC, i, 0 if split == "test" else 1])
-        hist = origins.history[:, -fc_model.feature.n_samples:]
-        forecasts[name] = fc_model.rollout(hist, p.horizons_s, rng=rng).forecast
+        forecasts[name] = forecaster_forecast(name, fc_model, origins, p, rng)
         seconds[name] = time.perf_counter() - t0
+        if scales and name in scales:
+            forecasts[name + RECAL] = scales[name].apply(forecasts[name])
     cv_err = np.linalg.norm(forecasts["constant_velocity"].pos_mean - truth[..., 0:3], axis=-1)
     out = SplitForecasts(n_origins=len(origins),
                          n_segments=len(np.unique(origins.segment_ids)), seconds=seconds)

@@ -11,6 +11,13 @@ position R(-psi_L) (p_k - p_L) (horizontal rotation; z relative too), sin/cos(ps
 sin/cos of phi_k and theta_k, and u v w p q r as they are. Nothing absolute in x, y or psi, so
 a forecast is equivariant to shifts and heading rotations (up to float64 rounding).
 
+With the flight plan (``FeatureConfig.plan_lookahead_s`` non-empty: the *plan model*), each
+step also sees the plan (``data.schema.PLAN``: the reference position, NED velocity and heading
+the controller tracks) at ``plan_lookahead_s`` after the step's start, relative to the step's
+current state (``plan_features``): planned position minus the current one and planned NED
+velocity, both rotated by -psi, and sin/cos of the planned minus the current heading. Still
+nothing absolute, so the equivariance holds with the plan shifted and rotated alike.
+
 The network (``models.ensemble``: M members, mean + softplus-variance head) predicts the
 *local increment* over one step: R(-psi_L) (p' - p_L), then u v w p q r, phi theta and psi
 differences (``local_increment``). ``compose`` is its exact inverse: the position increment is
@@ -43,13 +50,24 @@ from uam_pinn.io import write_json
 from uam_pinn.models.ensemble import BatchedMLP, GaussianHead
 from uam_pinn.models.kinematic import Forecast, forecast_from_states
 from uam_pinn.models.options import Activation
-from uam_pinn.models.store import CONFIG, DIGEST_KEY, check_tensors, save_tensors, tensor_digest
+from uam_pinn.models.store import (
+    CONFIG,
+    DIGEST_KEY,
+    check_tensors,
+    save_tensors,
+    tensor_digest,
+)
 
 FORMAT = "forecaster-v1"
 WEIGHTS = "forecaster.safetensors"
 N_STATES = 12
 #: Features per buffered sample: 3 position, 2 heading, 4 roll/pitch, 6 body velocity/rate.
 PER_SAMPLE = 15
+#: Flight-plan columns (``data.schema.PLAN`` order): ref_x ref_y ref_z (NED ft), ref_vn ref_ve
+#: ref_vd (NED ft/s), ref_psi (rad).
+N_PLAN = 7
+#: Features per plan point: 3 relative position, 3 velocity, 2 heading.
+PER_PLAN_POINT = 8
 #: Origins rolled out together (bounds memory: paths x origins x buffer).
 ORIGIN_CHUNK = 1024
 #: Smallest normalisation std: a constant feature (the latest sample's zero offset) maps to 0.
@@ -69,8 +87,16 @@ class FeatureConfig:
     history_step_s: float = 0.1
     step_s: float = 0.1
     dt_s: float = 0.005
+    #: Seconds after each step's start at which the flight plan is fed (empty: no plan input).
+    plan_lookahead_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "plan_lookahead_s", tuple(self.plan_lookahead_s))
+        for i, value in enumerate(self.plan_lookahead_s):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
+                    and (value == 0 or _whole(value, self.dt_s))):
+                raise ValueError(f"FeatureConfig.plan_lookahead_s[{i}] = {value!r}: must be a "
+                                 f"non-negative whole number of dt_s ({self.dt_s:g} s)")
         for name in ("history_s", "history_step_s", "step_s", "dt_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -101,8 +127,17 @@ class FeatureConfig:
         return (self.n_buffer - 1) * self.stride + 1
 
     @property
+    def uses_plan(self) -> bool:
+        return bool(self.plan_lookahead_s)
+
+    @property
+    def plan_offsets(self) -> np.ndarray:
+        """(L,) plan lookaheads in samples of ``dt_s``."""
+        return np.array([round(v / self.dt_s) for v in self.plan_lookahead_s], dtype=np.int64)
+
+    @property
     def n_features(self) -> int:
-        return self.n_buffer * PER_SAMPLE
+        return self.n_buffer * PER_SAMPLE + len(self.plan_lookahead_s) * PER_PLAN_POINT
 
 
 def _whole(value: float, unit: float) -> bool:
@@ -124,6 +159,42 @@ def buffer_features(buffer: torch.Tensor) -> torch.Tensor:
                        torch.sin(phi), torch.cos(phi), torch.sin(theta), torch.cos(theta)], -1)
     per = torch.cat([per, buffer[..., 3:9]], -1)
     return per.flatten(-2)
+
+
+def plan_features(state: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Own-frame features (..., L * 8) of flight-plan points (..., L, 7) seen from states
+    (..., 12): planned position minus the state's, rotated by -psi horizontally (z relative);
+    planned NED velocity rotated by -psi (vd as it is); sin/cos of planned minus actual
+    heading. Shift- and heading-invariant like ``buffer_features``."""
+    psi = state[..., 11:12]
+    c, s = torch.cos(psi), torch.sin(psi)
+    dx = points[..., 0] - state[..., 0:1]
+    dy = points[..., 1] - state[..., 1:2]
+    dz = points[..., 2] - state[..., 2:3]
+    vn, ve = points[..., 3], points[..., 4]
+    dpsi = points[..., 6] - psi
+    per = torch.stack([c * dx + s * dy, -s * dx + c * dy, dz, c * vn + s * ve, -s * vn + c * ve,
+                       points[..., 5], torch.sin(dpsi), torch.cos(dpsi)], -1)
+    return per.flatten(-2)
+
+
+def step_inputs(buffer: torch.Tensor, points: torch.Tensor | None) -> torch.Tensor:
+    """The network's raw input (..., F): buffer features, then the plan features of
+    ``points`` (..., L, 7) seen from the buffer's latest state (None: no plan input)."""
+    feats = buffer_features(buffer)
+    if points is None:
+        return feats
+    return torch.cat([feats, plan_features(buffer[..., -1, :], points)], -1)
+
+
+def plan_points(plan: np.ndarray, config: FeatureConfig, n_steps: int) -> np.ndarray:
+    """Plan points (..., n_steps, L, 7) fed at each learned step of a rollout from a 200 Hz
+    plan (..., P, 7) whose sample 0 is at the origin: step k (0-based) starts at k * stride
+    samples and sees the plan ``plan_offsets`` after that; beyond the plan's end the last
+    sample is held (documented: a plan shorter than horizon + lookahead is extended flat)."""
+    n_p = plan.shape[-2]
+    idx = (config.stride * np.arange(n_steps)[:, None] + config.plan_offsets[None, :])
+    return plan[..., np.minimum(idx, n_p - 1), :]
 
 
 def local_increment(base: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
@@ -267,26 +338,51 @@ class Forecaster:
             self._head64 = copy.deepcopy(self.head).double().eval()
         return self._head64
 
+    @property
+    def uses_plan(self) -> bool:
+        return self.feature.uses_plan
+
     @torch.no_grad()
-    def increment(self, buffer: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-member local increments of buffers (M, N, K, 12) or (N, K, 12), float64:
-        (mean, var), each (M, N, 12), physical units."""
+    def increment(self, buffer: torch.Tensor, points: torch.Tensor | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-member local increments of buffers (M, N, K, 12) or (N, K, 12), float64, with
+        the plan ``points`` ((M, N, L, 7) or (N, L, 7)) of a plan model: (mean, var), each
+        (M, N, 12), physical units."""
         buffer = torch.as_tensor(buffer, dtype=torch.float64)
+        if points is not None:
+            points = torch.as_tensor(points, dtype=torch.float64)
+            if buffer.dim() == 4 and points.dim() == 3:
+                points = points.unsqueeze(0).expand(buffer.shape[0], -1, -1, -1)
+        self._check_points(points)
         nrm = self._norm64
-        x = (buffer_features(buffer) - nrm.feat_mean) / nrm.feat_std
+        x = (step_inputs(buffer, points) - nrm.feat_mean) / nrm.feat_std
         mean, var = self._inference_head()(x)
         return mean * nrm.inc_std + nrm.inc_mean, var * nrm.inc_std ** 2
 
+    def _check_points(self, points: torch.Tensor | None) -> None:
+        n_l = len(self.feature.plan_lookahead_s)
+        if points is None and n_l:
+            raise ForecastInputError("flight_plan: this forecaster was trained with the flight "
+                                     "plan; pass the plan (ref_x ... ref_psi) of the forecast "
+                                     "window")
+        if points is not None and not n_l:
+            raise ForecastInputError("flight_plan: this forecaster was trained without the "
+                                     "flight plan; pass flight_plan=None")
+        if points is not None and tuple(points.shape[-2:]) != (n_l, N_PLAN):
+            raise ForecastInputError(f"plan points must be (..., {n_l}, {N_PLAN}), got "
+                                     f"{tuple(points.shape)}")
+
     @torch.no_grad()
-    def step(self, buffer: np.ndarray | torch.Tensor, noise: torch.Tensor | None = None
-             ) -> torch.Tensor:
+    def step(self, buffer: np.ndarray | torch.Tensor, noise: torch.Tensor | None = None,
+             points: torch.Tensor | None = None) -> torch.Tensor:
         """Next states (M, N, 12) of buffers (M, N, K, 12) or (N, K, 12): each member's mean
-        increment plus ``noise`` (standard normal, (M, N, 12)) scaled by its predicted sigma."""
+        increment plus ``noise`` (standard normal, (M, N, 12)) scaled by its predicted sigma;
+        ``points``: the plan points of this step (plan models only)."""
         buffer = torch.as_tensor(buffer, dtype=torch.float64)
         if buffer.shape[-2:] != (self.feature.n_buffer, N_STATES):
             raise ForecastInputError(f"buffer must be (..., {self.feature.n_buffer}, 12), got "
                                      f"{tuple(buffer.shape)}")
-        mean, var = self.increment(buffer)
+        mean, var = self.increment(buffer, points)
         if noise is not None:
             mean = mean + noise * var.sqrt()
         if buffer.dim() == 3:
@@ -294,9 +390,10 @@ class Forecaster:
         return compose(buffer[..., -1, :], mean)
 
     def _paths(self, history: np.ndarray, horizons_s: np.ndarray, rng: np.random.Generator | None,
-               samples_per_member: int) -> np.ndarray:
+               samples_per_member: int, plan: np.ndarray | None = None) -> np.ndarray:
         """Sample paths (P, N, H, 12), P = members x samples_per_member; ``rng`` None: mean
-        increments only (one deterministic path per member)."""
+        increments only (one deterministic path per member); ``plan`` (N, P, 7) at 200 Hz from
+        the origin (plan models)."""
         steps = horizons_s / self.feature.step_s
         n_steps = int(np.ceil(steps.max() - 1e-9))
         lo = np.clip(np.floor(steps + 1e-9).astype(int), 0, n_steps)
@@ -311,11 +408,16 @@ class Forecaster:
             buffer = torch.from_numpy(subsample(history[start:start + ORIGIN_CHUNK], self.feature))
             n = buffer.shape[0]
             buf = buffer.unsqueeze(0).expand(m * reps, -1, -1, -1).reshape(m, reps * n, -1, N_STATES)
+            pts = None
+            if plan is not None:  # (n, n_steps, L, 7) -> (reps * n, n_steps, L, 7), path-major
+                pts = torch.from_numpy(np.tile(
+                    plan_points(plan[start:start + ORIGIN_CHUNK], self.feature, n_steps),
+                    (reps, 1, 1, 1)))
             kept = [buf[..., -1, :]] if 0 in where else []
             for k in range(1, n_steps + 1):
                 noise = None if rng is None else torch.from_numpy(
                     rng.standard_normal((m, reps * n, N_STATES)))
-                nxt = self.step(buf, noise)
+                nxt = self.step(buf, noise, None if pts is None else pts[:, k - 1])
                 buf = torch.cat([buf[..., 1:, :], nxt.unsqueeze(-2)], -2)
                 if k in where:
                     kept.append(nxt)
@@ -326,33 +428,39 @@ class Forecaster:
 
     def rollout(self, history: np.ndarray, horizons_s: Sequence[float],
                 rng: np.random.Generator | None = None, sample_aleatoric: bool = True,
-                samples_per_member: int = 1) -> StateForecast:
+                samples_per_member: int = 1, flight_plan: np.ndarray | None = None
+                ) -> StateForecast:
         """Forecast (N, H, 12) from measured histories (N, T, 12) at 200 Hz: mean and variance
         over one path per member (x ``samples_per_member`` with aleatoric draws; ``rng`` None
         with ``sample_aleatoric`` means ``default_rng(0)``). ``.forecast`` is the protocol's
-        ``Forecast``."""
+        ``Forecast``. ``flight_plan``: see ``forecast``."""
         hist, _ = _check_history(history)
         hz = _check_horizons(horizons_s)
+        plan = self._check_plan(flight_plan, hist.shape[0], False)
         if sample_aleatoric and rng is None:
             rng = np.random.default_rng(0)
-        paths = self._paths(hist, hz, rng if sample_aleatoric else None, samples_per_member)
+        paths = self._paths(hist, hz, rng if sample_aleatoric else None, samples_per_member,
+                            plan)
         return StateForecast(paths.mean(0), paths.var(0), hz)
 
     def forecast(self, history: np.ndarray, horizons_s: Sequence[float], flight_plan=None, *,
                  seed: int = 0, samples_per_member: int = 4) -> ForecastResult:
         """Mean and variances at each horizon of measured histories (N, T, 12) or (T, 12) at
         200 Hz, oldest first, physical units (see ``ForecastResult``). Seeded: the same call
-        gives the same answer."""
-        if flight_plan is not None:
-            raise ForecastInputError("flight_plan: this forecaster was trained without the "
-                                     "flight plan; pass flight_plan=None")
+        gives the same answer.
+
+        ``flight_plan`` (plan models only, else None): the plan of the forecast window,
+        (N, P, 7) or (P, 7) (a (T, 12) history takes (P, 7)), columns ref_x ref_y ref_z (NED
+        ft) ref_vn ref_ve ref_vd (NED ft/s) ref_psi (rad), at the history's 200 Hz, sample 0 at
+        the origin (the history's last sample). Past its end the last sample is held."""
         hist, single = _check_history(history)
         hz = _check_horizons(horizons_s)
+        plan = self._check_plan(flight_plan, hist.shape[0], single)
         if not (isinstance(samples_per_member, int) and samples_per_member >= 2):
             raise ForecastInputError(f"samples_per_member = {samples_per_member!r}: must be an "
                                      "integer >= 2 (the aleatoric part is the spread within "
                                      "a member's paths)")
-        paths = self._paths(hist, hz, np.random.default_rng(seed), samples_per_member)
+        paths = self._paths(hist, hz, np.random.default_rng(seed), samples_per_member, plan)
         paths = paths.reshape(self.n_members, samples_per_member, *paths.shape[1:])
         member_mean = paths.mean(1)
         ale, epi = paths.var(1).mean(0), member_mean.var(0)
@@ -360,6 +468,29 @@ class Forecaster:
         if single:
             out = [a[0] for a in out]
         return ForecastResult(*out, horizons_s=hz)
+
+
+    def _check_plan(self, flight_plan, n: int, single: bool) -> np.ndarray | None:
+        """(N, P, 7) float64 of a plan model's flight plan, or None (one-line errors)."""
+        if flight_plan is None:
+            self._check_points(None)
+            return None
+        if not self.uses_plan:
+            self._check_points(torch.zeros(0))
+        try:
+            plan = np.asarray(flight_plan, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ForecastInputError("flight_plan must be a numeric array (N, P, 7) or (P, 7)") from None
+        want = 2 if single else 3
+        if plan.ndim != want or plan.shape[-1] != N_PLAN or plan.shape[-2] < 1 or (
+                not single and plan.shape[0] != n):
+            shape = f"(P, {N_PLAN})" if single else f"({n}, P, {N_PLAN})"
+            raise ForecastInputError(f"flight_plan must be {shape} (ref_x ... ref_psi, one "
+                                     f"plan per history), got {plan.shape}")
+        if not np.isfinite(plan).all():
+            raise ForecastInputError(f"flight_plan holds {int((~np.isfinite(plan)).sum())} "
+                                     "NaN/inf value(s); every plan value must be finite")
+        return plan[None] if single else plan
 
 
 def _check_history(history) -> tuple[np.ndarray, bool]:
@@ -427,7 +558,7 @@ def load_forecaster(path: str | Path) -> Forecaster:
         fmt = config.get("format") if isinstance(config, dict) else None
         raise ValueError(f"{cfg_path}: format {fmt!r}, expected {FORMAT!r}")
     try:
-        feature = FeatureConfig(**config["feature"])
+        feature = FeatureConfig(**config["feature"])  # plan_lookahead_s: () if absent
         net = NetworkConfig(**{**config["network"], "hidden": tuple(config["network"]["hidden"])})
         stats = config["normalisation"]
         norm = FeatureNorm(*(torch.tensor(stats[k], dtype=torch.float64) for k in

@@ -73,6 +73,9 @@ class GmrPredictor(Predictor):
         sxx = covariances[:, :_D, :_D]
         syx = covariances[:, _D:, :_D]
         self._chol = np.linalg.cholesky(sxx)                                  # (K, 12, 12)
+        # L^-1 once per model: each step then costs one batched matrix product per component
+        # (a solve per state and component took ~20 ms per rollout step of 2 x 900 states)
+        self._chol_inv = np.linalg.inv(self._chol)                            # (K, 12, 12)
         self._logdet = 2.0 * np.log(np.diagonal(self._chol, axis1=1, axis2=2)).sum(axis=1)
         self._gain = np.linalg.solve(sxx, np.swapaxes(syx, 1, 2)).swapaxes(1, 2)  # S_yx S_xx^-1
         cond = covariances[:, _D:, _D:] - self._gain @ covariances[:, :_D, _D:]
@@ -84,13 +87,15 @@ class GmrPredictor(Predictor):
         for start in range(0, len(x), chunk):
             xc = x[start:start + chunk]
             diff = xc[:, None, :] - self.means[None, :, :_D]                  # (N, K, 12)
-            z = np.linalg.solve(self._chol[None], diff[..., None])[..., 0]    # L^-1 (x - mu)
+            diff_k = diff.transpose(1, 0, 2)                                  # (K, N, 12)
+            z = diff_k @ self._chol_inv.transpose(0, 2, 1)                    # L^-1 (x - mu)
             log_p = (np.log(self.weights)[None] - 0.5 * (
-                (z ** 2).sum(-1) + self._logdet[None] + _D * np.log(2 * np.pi)))
+                (z ** 2).sum(-1).T + self._logdet[None] + _D * np.log(2 * np.pi)))
             resp = np.exp(log_p - logsumexp(log_p, axis=1, keepdims=True))   # (N, K)
-            m_k = self.means[None, :, _D:] + np.einsum("kij,nkj->nki", self._gain, diff)
-            mean = np.einsum("nk,nki->ni", resp, m_k)
-            var = np.einsum("nk,nki->ni", resp, self._cond_var[None] + (m_k - mean[:, None]) ** 2)
+            m_k = self.means[None, :, _D:] + (
+                diff_k @ self._gain.transpose(0, 2, 1)).transpose(1, 0, 2)   # (N, K, 12)
+            mean = (resp[:, None, :] @ m_k)[:, 0]                             # sum_k resp m_k
+            var = (resp[:, None, :] @ (self._cond_var[None] + (m_k - mean[:, None]) ** 2))[:, 0]
             means.append(mean)
             variances.append(var)
         return np.concatenate(means), np.concatenate(variances)

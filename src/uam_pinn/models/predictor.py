@@ -16,6 +16,8 @@ Every model folder holds ``config.json`` whose ``format`` names its kind;
 
 from __future__ import annotations
 
+import copy
+
 import json
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -114,6 +116,21 @@ class EnsemblePredictor(Predictor):
 
     def predict(self, states: np.ndarray) -> Prediction:
         return ensemble_moments(*self.member_outputs(states))
+
+    def first_members(self, k: int) -> EnsemblePredictor:
+        """The ensemble of its first ``k`` members, their weights unchanged (itself when
+        ``k`` >= its size): a cheaper rollout where the stage says so."""
+        if k >= self.n_members:
+            return self
+        if k < 1:
+            raise ValueError(f"first_members({k!r}): must keep at least one member")
+        model = copy.deepcopy(self.model)
+        body = model.head.body
+        for plist in (body.weights, body.biases):
+            for i, p in enumerate(plist):
+                plist[i] = torch.nn.Parameter(p.data[:k].clone(), requires_grad=False)
+        body.member_ids = body.member_ids[:k]
+        return EnsemblePredictor(model, {**self.config, "members": k}, self.name, self.chunk)
 
     def step(self, states: np.ndarray) -> np.ndarray:
         return self.member_outputs(states)[0]

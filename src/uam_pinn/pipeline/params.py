@@ -407,6 +407,15 @@ class ForecasterParams(_Section):
         return self
 
 
+class ForecasterPlanParams(_Section):
+    """The plan model (stage ``train_forecaster_plan``): the forecaster of ``forecaster.*``
+    also fed the flight plan (``ref_*``) at each learned step, ``lookahead_s`` after its start
+    (whole numbers of ``base.dt_s``, checked by the library config)."""
+
+    lookahead_s: Annotated[list[Annotated[float, Field(ge=0.0, le=30.0)]],
+                           Field(min_length=1, max_length=16)] = [0.0, 0.5, 1.0, 2.0]
+
+
 class SeparationParams(_Section):
     """One separation minimum: loss of separation = horizontal AND vertical below it."""
 
@@ -457,6 +466,7 @@ class ConflictParams(_Section):
     detection: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9
     min_bin_count: Annotated[int, Field(ge=1)] = 30
     n_paths: Annotated[int, Field(ge=2, le=1000)] = 8
+    max_members: Annotated[int, Field(ge=1, le=10_000)] = 10
     imm_tune: bool = True
     models: Annotated[list[Literal["pinn", "physics_free", "standard_nn", "gmr", "forecaster"]],
                       Field(max_length=5)] = ["pinn", "forecaster"]
@@ -484,6 +494,7 @@ class Params(_Section):
     evaluate: EvaluateParams = EvaluateParams()
     forecast: ForecastParams = ForecastParams()
     forecaster: ForecasterParams = ForecasterParams()
+    forecaster_plan: ForecasterPlanParams = ForecasterPlanParams()
     encounters: EncountersParams = EncountersParams()
     conflict: ConflictParams = ConflictParams()
     tracking: TrackingParams = TrackingParams()

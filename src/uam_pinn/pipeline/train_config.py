@@ -10,12 +10,10 @@ from __future__ import annotations
 from dataclasses import replace
 
 from uam_pinn.models.config import ModelConfig
-from uam_pinn.models.forecaster import FeatureConfig
 from uam_pinn.models.options import DataLoss
 from uam_pinn.pipeline.executors import RayMap
 from uam_pinn.pipeline.params import Params
 from uam_pinn.training.ensemble import EnsembleSpec
-from uam_pinn.training.forecaster import ForecasterTrainConfig, NoiseInjection
 from uam_pinn.training.loop import TrainConfig
 
 
@@ -57,18 +55,3 @@ def standard_nn_spec(params: Params) -> EnsembleSpec:
                    model=replace(spec.model, variance_head=False),
                    train=replace(spec.train, lam=0.0, data_loss=DataLoss.mse.value,
                                  bootstrap=False))
-
-
-def forecaster_config(params: Params) -> ForecasterTrainConfig:
-    """The forecaster: ``forecaster.*``, seed ``base.seed``, sample step ``base.dt_s``."""
-    f = params.forecaster
-    feature = FeatureConfig(history_s=f.history_s, history_step_s=f.history_step_s,
-                            step_s=f.step_s, dt_s=params.base.dt_s)
-    noise = NoiseInjection(position_ft=f.noise.position_ft, velocity_fps=f.noise.velocity_fps,
-                           rate_rps=f.noise.rate_rps, angle_rad=f.noise.angle_rad)
-    return ForecasterTrainConfig(
-        feature=feature, members=f.members, hidden=tuple(f.hidden), activation=f.activation,
-        epochs=f.epochs, lr=f.lr, batch_size=f.batch_size, unroll=f.unroll,
-        step_decay=f.step_decay, beta=f.beta, origins_stride_s=f.origins_stride_s,
-        noise_injection=f.noise.enabled, noise=noise, patience=f.patience,
-        max_val_sequences=f.max_val_sequences, seed=params.base.seed, threads=f.threads)

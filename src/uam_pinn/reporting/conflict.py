@@ -52,7 +52,11 @@ def write_outputs(summary: dict, out_dir: Path) -> None:
             f"{summary['n_pairs']} scored pairs ({summary['n_diverged']} diverged left out), "
             f"look-ahead {summary['settings']['horizon_s']:g} s. Brier and log score: lower is "
             "better; far_at_90pct: false-positive rate at 90 % detection; max_rel_gap_30: "
-            "largest |observed - predicted| over reliability bins of >= 30 pairs.\n\n"
+            "largest |observed - predicted| over reliability bins of >= 30 pairs."
+            + (f" One-step ensembles (the paper's PINN) roll out their first "
+               f"{summary['settings']['max_members']} members here."
+               if summary["settings"].get("max_members") else "")
+            + " The plan model is not scored: the encounters carry no flight plan.\n\n"
             + _md(df) + "\n")
     io.write_text(out_dir / "tables" / "conflict.md", text)
     levels = list(next(iter(summary["models"].values())))

@@ -15,6 +15,7 @@ from uam_pinn import io
 from uam_pinn.evaluation import verdicts
 from uam_pinn.evaluation.forecasts import (
     KINEMATIC,
+    RECAL,
     ForecastResult,
     best_naive,
     interval_vs,
@@ -28,7 +29,7 @@ from uam_pinn.reporting.forecast_tables import (
 )
 
 #: Learned models whose claims need >= 3 training seeds; the default pipeline trains one.
-TRAINED = ("pinn", "physics_free", "standard_nn", "gmr", "forecaster")
+TRAINED = ("pinn", "physics_free", "standard_nn", "gmr", "forecaster", "forecaster_plan")
 
 
 def _f(x) -> float | None:
@@ -73,7 +74,8 @@ def _claims(res, hs: list[float], settings, n_seeds: int) -> list[dict]:
     """Each learned model and the IMM against constant velocity and against the IMM, at the
     table's horizons, with the verdict rules of ``evaluation.verdicts``."""
     rows = []
-    for model in [m for m in res.scores if m not in KINEMATIC]:
+    # recalibrated rows share their model's means, hence its errors and claims
+    for model in [m for m in res.scores if m not in KINEMATIC and not m.endswith(RECAL)]:
         for h_s in TABLE_HORIZONS:
             if h_s not in hs:
                 continue

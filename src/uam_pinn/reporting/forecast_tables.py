@@ -13,6 +13,9 @@ from uam_pinn import io
 LABELS = {"constant_velocity": "constant velocity", "constant_acceleration":
           "constant acceleration", "constant_turn": "constant turn rate", "imm": "IMM Kalman",
           "forecaster": "forecaster (ours: own frame, 0.1 s step, multi-step)",
+          "forecaster_recal": "forecaster, bands recalibrated on validation",
+          "forecaster_plan": "forecaster + flight plan (ours)",
+          "forecaster_plan_recal": "forecaster + flight plan, bands recalibrated",
           "pinn": "PINN ensemble (paper)", "physics_free": "physics-free ensemble",
           "standard_nn": "standard NN", "gmr": "GMR", "persistence": "persistence"}
 #: Baselines that are not learned (drawn dashed).

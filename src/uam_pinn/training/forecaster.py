@@ -3,7 +3,9 @@ true-state targets, per-step Gaussian NLL, Adam, early stopping on a validation 
 
 A training *sequence* is one origin of one segment: the buffer of measured states ending at the
 origin (``FeatureConfig.n_buffer`` states ``history_step_s`` apart) and the true states at the
-next ``unroll`` steps. Origins are every ``origins_stride_s`` once the history window exists.
+next ``unroll`` steps (and, for the plan model, the flight-plan points each step sees: the plan
+``plan_lookahead_s`` after the step's start, held at the segment's last sample beyond its end,
+as at inference). Origins are every ``origins_stride_s`` once the history window exists.
 Sequences are stored in the origin's own frame (translated to the latest measured position,
 rotated by its -psi): the features and the loss are invariant to that, and it keeps float32
 exact enough at any distance from the NED origin.
@@ -26,16 +28,16 @@ import numpy as np
 import pandas as pd
 import torch
 
-from uam_pinn.data.schema import STATES, TRUE_STATES
+from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
 from uam_pinn.models.forecaster import (
     FeatureConfig,
     FeatureNorm,
     Forecaster,
     NetworkConfig,
-    buffer_features,
     build_head,
     compose,
     local_increment,
+    step_inputs,
 )
 
 
@@ -86,10 +88,16 @@ class ForecasterTrainConfig:
 @dataclass(frozen=True)
 class Sequences:
     """Training sequences in each origin's own frame: ``buffer`` (S, K, 12) measured states,
-    ``truth`` (S, U, 12) true states at the next U steps, float32."""
+    ``truth`` (S, U, 12) true states at the next U steps, ``plan`` (S, U, L, 7) the plan points
+    of each step (None without the plan), float32."""
 
     buffer: torch.Tensor
     truth: torch.Tensor
+    plan: torch.Tensor | None = None
+
+    def take(self, idx: torch.Tensor) -> Sequences:
+        return Sequences(self.buffer[idx], self.truth[idx],
+                         None if self.plan is None else self.plan[idx])
 
     def __len__(self) -> int:
         return int(self.buffer.shape[0])
@@ -111,6 +119,21 @@ def _to_origin_frame(buf: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np
     return out[0], out[1]
 
 
+def _plan_to_origin_frame(buf: np.ndarray, plan: np.ndarray) -> np.ndarray:
+    """Plan points (S, U, L, 7) in the frame of ``_to_origin_frame``: positions translated
+    and rotated, NED velocities rotated, heading relative."""
+    last = buf[:, -1, :]
+    psi = last[:, 11][:, None, None]
+    c, s = np.cos(psi), np.sin(psi)
+    a = plan.copy()
+    dx, dy = plan[..., 0] - last[:, 0, None, None], plan[..., 1] - last[:, 1, None, None]
+    a[..., 0], a[..., 1] = c * dx + s * dy, -s * dx + c * dy
+    a[..., 2] = plan[..., 2] - last[:, 2, None, None]
+    a[..., 3], a[..., 4] = c * plan[..., 3] + s * plan[..., 4], -s * plan[..., 3] + c * plan[..., 4]
+    a[..., 6] = plan[..., 6] - psi
+    return a
+
+
 def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
                     origins_stride_s: float) -> Sequences:
     """Sequences of every segment of ``frame`` (columns ``segment_id``, ``t``, measured and
@@ -119,28 +142,38 @@ def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
     Raises:
         ValueError: missing columns, or no segment long enough for one sequence.
     """
-    missing = [c for c in ("segment_id", "t", *STATES, *TRUE_STATES) if c not in frame.columns]
+    plan_cols = list(PLAN) if feature.uses_plan else []
+    missing = [c for c in ("segment_id", "t", *STATES, *TRUE_STATES, *plan_cols)
+               if c not in frame.columns]
     if missing:
         raise ValueError(f"forecaster training data lack columns {missing}")
     stride = feature.stride
     origin_step = max(1, round(origins_stride_s / feature.dt_s))
     lag = stride * np.arange(feature.n_buffer - 1, -1, -1)
     ahead = stride * np.arange(1, unroll + 1)
-    bufs, truths = [], []
+    # plan point l of step k (0-based) of an origin: origin + k * stride + offset_l
+    plan_at = stride * np.arange(unroll)[:, None] + feature.plan_offsets[None, :]
+    bufs, truths, plans = [], [], []
     for _, seg in frame.sort_values(["segment_id", "t"]).groupby("segment_id", sort=True):
         meas = seg[list(STATES)].to_numpy(np.float64)
         true = seg[list(TRUE_STATES)].to_numpy(np.float64)
         origins = np.arange(lag[0], len(seg) - ahead[-1], origin_step)
         if origins.size == 0:
             continue
-        b, t = _to_origin_frame(meas[origins[:, None] - lag], true[origins[:, None] + ahead])
+        raw_buf = meas[origins[:, None] - lag]
+        b, t = _to_origin_frame(raw_buf, true[origins[:, None] + ahead])
         bufs.append(b)
         truths.append(t)
+        if plan_cols:
+            ref = seg[plan_cols].to_numpy(np.float64)
+            idx = np.minimum(origins[:, None, None] + plan_at[None], len(seg) - 1)
+            plans.append(_plan_to_origin_frame(raw_buf, ref[idx]))
     if not bufs:
         raise ValueError(f"no segment holds {feature.history_s:g} s of history plus {unroll} "
                          f"steps of {feature.step_s:g} s")
     return Sequences(torch.from_numpy(np.concatenate(bufs)).float(),
-                     torch.from_numpy(np.concatenate(truths)).float())
+                     torch.from_numpy(np.concatenate(truths)).float(),
+                     torch.from_numpy(np.concatenate(plans)).float() if plans else None)
 
 
 def fit_norm(seq: Sequences) -> FeatureNorm:
@@ -148,12 +181,15 @@ def fit_norm(seq: Sequences) -> FeatureNorm:
     local increments from the latest measured state to the truth one step ahead."""
     buf = seq.buffer.double()
     inc = local_increment(buf[:, -1, :], seq.truth[:, 0, :].double())
-    return FeatureNorm.fit(buffer_features(buf).numpy(), inc.numpy())
+    points = None if seq.plan is None else seq.plan[:, 0].double()
+    return FeatureNorm.fit(step_inputs(buf, points).numpy(), inc.numpy())
 
 
 def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tensor,
-                beta: float = 0.0, step_decay: float = 1.0) -> dict[str, torch.Tensor]:
-    """Multi-step loss of one batch: ``buffer`` (B, K, 12), ``truth`` (B, U, 12).
+                beta: float = 0.0, step_decay: float = 1.0, plan: torch.Tensor | None = None
+                ) -> dict[str, torch.Tensor]:
+    """Multi-step loss of one batch: ``buffer`` (B, K, 12), ``truth`` (B, U, 12), ``plan``
+    (B, U, L, 7) for the plan model.
 
     Returns:
         {"nll": weighted mean per-step NLL summed over members (the loss),
@@ -166,7 +202,8 @@ def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tens
     total, weights, sq = 0.0, 0.0, 0.0
     for k in range(truth.shape[1]):
         base = buf[..., -1, :]
-        x = (buffer_features(buf) - norm.feat_mean) / norm.feat_std
+        points = None if plan is None else plan[:, k].unsqueeze(0).expand(m, -1, -1, -1)
+        x = (step_inputs(buf, points) - norm.feat_mean) / norm.feat_std
         mean, var = head(x)
         target = (local_increment(base, truth[:, k, :].unsqueeze(0)) - norm.inc_mean) / norm.inc_std
         err2 = (mean - target) ** 2
@@ -195,7 +232,7 @@ def evaluate_loss(head, norm: FeatureNorm, seq: Sequences, config: ForecasterTra
     for start in range(0, n, 4 * config.batch_size):
         sl = slice(start, start + 4 * config.batch_size)
         terms = unroll_loss(head, norm, seq.buffer[sl], seq.truth[sl], config.beta,
-                            config.step_decay)
+                            config.step_decay, None if seq.plan is None else seq.plan[sl])
         w = seq.buffer[sl].shape[0] / n
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v) * w
@@ -207,7 +244,7 @@ def _subset(seq: Sequences, max_n: int, seed: int) -> Sequences:
     if len(seq) <= max_n:
         return seq
     idx = torch.from_numpy(np.sort(np.random.default_rng(seed).choice(len(seq), max_n, replace=False)))
-    return Sequences(seq.buffer[idx], seq.truth[idx])
+    return seq.take(idx)
 
 
 def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterTrainConfig,
@@ -248,7 +285,8 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
             buf = tr.buffer[idx]
             if config.noise_injection:
                 buf = buf + torch.randn(buf.shape, generator=gen) * sigma
-            terms = unroll_loss(head, norm32, buf, tr.truth[idx], config.beta, config.step_decay)
+            terms = unroll_loss(head, norm32, buf, tr.truth[idx], config.beta, config.step_decay,
+                                None if tr.plan is None else tr.plan[idx])
             opt.zero_grad(set_to_none=True)
             terms["nll"].backward()
             opt.step()

@@ -1,0 +1,215 @@
+"""The plan model (forecaster + flight plan): which plan points each step sees, equivariance
+with the plan shifted and rotated alike, the plan really steering the forecast, the training
+sequences' plan frame, and one-line errors (synthetic data, untrained or tiny models)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from test_forecaster import transform, turning_history
+
+from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
+from uam_pinn.models import forecaster as fc
+from uam_pinn.models.forecaster import (
+    FeatureConfig,
+    FeatureNorm,
+    Forecaster,
+    NetworkConfig,
+    build_head,
+    load_forecaster,
+    save_forecaster,
+)
+from uam_pinn.training import forecaster as tf
+
+DT = 0.005
+LOOK = (0.0, 0.5, 1.0)
+
+
+def plan_of(history: np.ndarray, seconds: float, seed: int = 0) -> np.ndarray:
+    """(N, P, 7) plans starting at each history's last sample: straight lines a random few ft
+    sideways and above or below it, at a random heading offset, speed and climb rate (the plan is not the
+    state)."""
+    rng = np.random.default_rng(seed)
+    n = history.shape[0]
+    t = np.arange(round(seconds / DT) + 1) * DT
+    last = history[:, -1]
+    psi = last[:, 11][:, None] + rng.uniform(-0.3, 0.3, (n, 1))
+    off = rng.uniform(-20, 20, (n, 1))
+    speed, vd = rng.uniform(60, 100, (n, 1)), rng.uniform(-3, 3, (n, 1))
+    x = last[:, 0:1] + speed * np.cos(psi) * t - off * np.sin(psi)
+    y = last[:, 1:2] + speed * np.sin(psi) * t + off * np.cos(psi)
+    z = last[:, 2:3] + rng.uniform(-10, 10, (n, 1)) + vd * t
+    vn, ve = speed * np.cos(psi), speed * np.sin(psi)
+    return np.stack(np.broadcast_arrays(x, y, z, vn, ve, vd, psi + 0 * x), -1)
+
+
+def plan_forecaster(members: int = 3, seed: int = 0) -> Forecaster:
+    """Untrained plan model; normalisation fitted on features of turning histories and plans."""
+    feature = FeatureConfig(plan_lookahead_s=LOOK)
+    net = NetworkConfig(members=members, hidden=(32, 32), seed=seed)
+    hist = turning_history(64, seed=seed + 1)
+    plan = plan_of(hist, 3.0, seed)
+    buf = torch.from_numpy(fc.subsample(hist, feature))
+    pts = torch.from_numpy(fc.plan_points(plan, feature, 1)[:, 0])
+    feats = fc.step_inputs(buf, pts).numpy()
+    inc = fc.local_increment(buf[:, -2, :], buf[:, -1, :]).numpy()
+    return Forecaster(feature, net, build_head(feature, net), FeatureNorm.fit(feats, inc))
+
+
+def transform_plan(plan: np.ndarray, angle: float, shift: tuple[float, float]) -> np.ndarray:
+    """``transform`` for plans: positions rotated and shifted, NED velocity rotated, heading
+    turned."""
+    out = plan.copy()
+    c, s = math.cos(angle), math.sin(angle)
+    out[..., 0] = c * plan[..., 0] - s * plan[..., 1] + shift[0]
+    out[..., 1] = s * plan[..., 0] + c * plan[..., 1] + shift[1]
+    out[..., 3] = c * plan[..., 3] - s * plan[..., 4]
+    out[..., 4] = s * plan[..., 3] + c * plan[..., 4]
+    out[..., 6] = plan[..., 6] + angle
+    return out
+
+
+def test_plan_points_index_each_step_and_hold_the_end() -> None:
+    feature = FeatureConfig(plan_lookahead_s=(0.0, 0.5))
+    plan = np.arange(300, dtype=float)[:, None] * np.ones(7)   # value = sample index
+    pts = fc.plan_points(plan, feature, n_steps=4)
+    assert pts.shape == (4, 2, 7)
+    # step k starts 20 k samples (0.1 s) after the origin and sees +0 and +100 samples
+    np.testing.assert_array_equal(pts[:, 0, 0], [0, 20, 40, 60])
+    np.testing.assert_array_equal(pts[:, 1, 0], [100, 120, 140, 160])
+    short = fc.plan_points(plan[:130], feature, n_steps=4)     # ends at sample 129
+    np.testing.assert_array_equal(short[:, 1, 0], [100, 120, 129, 129])
+
+
+def test_plan_features_match_a_hand_computed_case() -> None:
+    state = torch.zeros(12, dtype=torch.float64)
+    state[0], state[1], state[2], state[11] = 100.0, 200.0, -50.0, math.pi / 2  # heading east
+    point = torch.tensor([[100.0, 230.0, -60.0, 0.0, 80.0, -2.0, math.pi / 2 + 0.1]],
+                         dtype=torch.float64)
+    f = fc.plan_features(state, point).numpy()
+    # 30 ft east is 30 ft ahead, 10 ft up is dz = -10; 80 ft/s east is 80 ft/s forward
+    np.testing.assert_allclose(f, [30.0, 0.0, -10.0, 80.0, 0.0, -2.0, math.sin(0.1),
+                                   math.cos(0.1)], atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1.3, -2.5])
+@pytest.mark.parametrize("shift", [(5000.0, -5000.0), (-5000.0, 5000.0)])
+def test_plan_forecast_equivariant_to_shift_and_heading(angle: float, shift) -> None:
+    model = plan_forecaster()
+    hist = turning_history(4, seed=5)
+    plan = plan_of(hist, 6.0, seed=2)
+    horizons = [0.5, 2.0, 5.0]
+    a = model.rollout(hist, horizons, np.random.default_rng(1), flight_plan=plan)
+    b = model.rollout(transform(hist, angle, shift), horizons, np.random.default_rng(1),
+                      flight_plan=transform_plan(plan, angle, shift))
+    expected = transform(a.mean, angle, shift)
+    np.testing.assert_allclose(b.mean[..., 0:3], expected[..., 0:3], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.mean[..., 3:], expected[..., 3:], rtol=0, atol=1e-9)
+    assert np.abs(a.mean[..., 0:2] - b.mean[..., 0:2]).max() > 1000.0
+
+
+def test_the_plan_steers_the_forecast() -> None:
+    # Guards the test above: a plan that is rotated alone (not the history) changes the
+    # forecast, so the plan features are really read.
+    model = plan_forecaster()
+    hist = turning_history(3, seed=9)
+    plan = plan_of(hist, 6.0, seed=3)
+    a = model.rollout(hist, [2.0], None, sample_aleatoric=False, flight_plan=plan)
+    moved = plan.copy()
+    moved[..., 0:2] += 300.0
+    b = model.rollout(hist, [2.0], None, sample_aleatoric=False, flight_plan=moved)
+    assert np.abs(a.mean - b.mean).max() > 1e-3
+
+
+def test_sequence_plan_frame_gives_the_same_features_as_the_world_frame() -> None:
+    # The training sequences store the plan in the origin's frame; the features seen from
+    # the origin state must equal those of the world-frame plan seen from the world state.
+    hist = turning_history(5, seed=4)
+    feature = FeatureConfig(plan_lookahead_s=LOOK)
+    buf = fc.subsample(hist, feature)
+    plan = plan_of(hist, 3.0, seed=1)
+    pts = fc.plan_points(plan, feature, 2)                       # (N, 2, L, 7)
+    framed_buf, _ = tf._to_origin_frame(buf, buf[:, -1:, :])
+    framed_pts = tf._plan_to_origin_frame(buf, pts)
+    for k in range(2):
+        world = fc.plan_features(torch.from_numpy(buf[:, -1]), torch.from_numpy(pts[:, k]))
+        local = fc.plan_features(torch.from_numpy(framed_buf[:, -1]),
+                                 torch.from_numpy(framed_pts[:, k]))
+        np.testing.assert_allclose(local.numpy(), world.numpy(), atol=1e-9)
+
+
+def _frame(n_seg: int = 3, seconds: float = 4.0) -> pd.DataFrame:
+    """Segments of measured = true = a turning flight, with a straight plan."""
+    rows = []
+    for sid in range(n_seg):
+        h = turning_history(1, seconds, seed=sid)[0]
+        plan = plan_of(h[None, :1], seconds, seed=sid)[0]
+        df = pd.DataFrame(h, columns=list(STATES))
+        for s, t in zip(STATES, TRUE_STATES):
+            df[t] = df[s]
+        for i, c in enumerate(PLAN):
+            df[c] = plan[:, i]
+        df.insert(0, "t", np.arange(len(h)) * DT)
+        df.insert(0, "segment_id", sid)
+        rows.append(df)
+    return pd.concat(rows, ignore_index=True)
+
+
+def test_plan_model_trains_saves_and_reloads(tmp_path) -> None:
+    frame = _frame()
+    cfg = tf.ForecasterTrainConfig(feature=FeatureConfig(plan_lookahead_s=LOOK), members=2,
+                                   hidden=(16,), epochs=2, unroll=2, origins_stride_s=0.5,
+                                   batch_size=64)
+    model, info = tf.train_forecaster(frame, frame, cfg)
+    assert model.uses_plan and info["n_train_sequences"] > 0
+    assert model.norm.feat_mean.shape == (cfg.feature.n_features,)
+    assert cfg.feature.n_features == FeatureConfig().n_features + len(LOOK) * fc.PER_PLAN_POINT
+    save_forecaster(tmp_path, model)
+    back = load_forecaster(tmp_path)
+    assert back.feature.plan_lookahead_s == LOOK
+    hist = turning_history(2, seed=11)
+    plan = plan_of(hist, 3.0)
+    a = model.forecast(hist, [1.0, 2.0], flight_plan=plan)
+    b = back.forecast(hist, [1.0, 2.0], flight_plan=plan)
+    np.testing.assert_array_equal(a.mean, b.mean)
+
+
+def test_plan_columns_required_for_training() -> None:
+    frame = _frame(1).drop(columns=["ref_psi"])
+    with pytest.raises(ValueError, match="ref_psi"):
+        tf.build_sequences(frame, FeatureConfig(plan_lookahead_s=LOOK), 2, 0.5)
+
+
+@pytest.mark.parametrize(("plan", "match"), [
+    (None, "trained with the flight plan"),
+    (np.zeros((3, 7)), r"flight_plan must be \(2, P, 7\)"),
+    (np.zeros((2, 10, 6)), r"flight_plan must be \(2, P, 7\)"),
+    (np.full((2, 10, 7), np.nan), "NaN"),
+    ("abc", "numeric"),
+])
+def test_bad_plan_one_line_error(plan, match: str) -> None:
+    model = plan_forecaster()
+    hist = turning_history(2, seed=1)
+    with pytest.raises(ValueError, match=match) as info:
+        model.forecast(hist, [1.0], flight_plan=plan)
+    assert "\n" not in str(info.value)
+
+
+def test_single_history_takes_a_single_plan() -> None:
+    model = plan_forecaster()
+    hist = turning_history(1, seed=1)
+    plan = plan_of(hist, 3.0)
+    one = model.forecast(hist[0], [1.0], flight_plan=plan[0])
+    many = model.forecast(hist, [1.0], flight_plan=plan)
+    assert one.mean.shape == (1, 12)
+    np.testing.assert_allclose(one.mean, many.mean[0], atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-0.5, 0.0123, math.nan])
+def test_bad_lookahead_refused(bad: float) -> None:
+    with pytest.raises(ValueError, match=r"plan_lookahead_s\[1\]"):
+        FeatureConfig(plan_lookahead_s=(0.0, bad))
