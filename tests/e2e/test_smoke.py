@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -321,3 +322,30 @@ def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(make_pipeline_copy,
     assert dvc_status(clone, env) == {}
     assert md5_file(clone / "data" / "raw" / "segments.parquet") == md5_file(
         root / "data" / "raw" / "segments.parquet")
+
+
+def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:
+    """benchmarks/forecast_ablation.py trains its variants on the smoke pipeline's processed
+    data and takes the paper PINN's row from that pipeline's forecast.json."""
+    root = smoke["root"]
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "forecast_ablation.py"
+    forecast_json = root / "reports" / "metrics" / "forecast.json"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--tiny", "--seeds", "2", "--params", str(root / "params.yaml"),
+         "--data-dir", str(root / "data" / "processed"), "--forecast-json", str(forecast_json),
+         "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "extra_forecast_ablation.json").read_text())
+    rows = {r["name"]: r for r in summary["rows"]}
+    assert list(rows)[0] == "paper PINN"
+    assert {"forecaster", "- noise injection", "- multi-step", "- history",
+            "+ flight plan"} <= set(rows)
+    assert len(rows["forecaster"]["per_seed"]) == 2 and len(rows["+ flight plan"]["per_seed"]) == 2
+    assert len(rows["- multi-step"]["per_seed"]) == 1
+    assert rows["+ grey-box forces"]["per_seed"] == []
+    pinn = json.loads(forecast_json.read_text())["splits"]["test"]["models"]["pinn"]["horizons"]
+    assert rows["paper PINN"]["per_seed"][0]["median_ft"]["1"] == pinn["1"]["pos_err_median_ft"]
+    md = (tmp_path / "extra_forecast_ablation.md").read_text()
+    table = [line for line in md.splitlines() if line.startswith("| ")]
+    assert len(table) == 1 + len(rows)  # header + one line per variant
+    assert "not built" in md and "commit" in md

@@ -213,3 +213,68 @@ def test_single_history_takes_a_single_plan() -> None:
 def test_bad_lookahead_refused(bad: float) -> None:
     with pytest.raises(ValueError, match=r"plan_lookahead_s\[1\]"):
         FeatureConfig(plan_lookahead_s=(0.0, bad))
+
+
+# --------------------------------------------------------------------------- tables and CLI
+def _plan_table(plan: np.ndarray, ids: list) -> pd.DataFrame:
+    parts = []
+    for k, p in zip(ids, plan):
+        part = pd.DataFrame(p, columns=list(PLAN))
+        part.insert(0, "history", k)
+        parts.append(part)
+    return pd.concat(parts, ignore_index=True)
+
+
+def test_plans_from_table_follow_the_history_ids() -> None:
+    from uam_pinn.serving import forecasts
+
+    plan = plan_of(turning_history(3, seed=2), 1.0)
+    table = _plan_table(plan, ["a", "b", "c"])
+    got = forecasts.plans_from_table(table.iloc[::-1].iloc[::-1], ["c", "a", "b"])
+    np.testing.assert_array_equal(got, plan[[2, 0, 1]])
+    single = forecasts.plans_from_table(table[table.history == "b"].drop(columns="history"), [0])
+    np.testing.assert_array_equal(single[0], plan[1])
+
+
+@pytest.mark.parametrize(("change", "needle"), [
+    (lambda t: t.drop(columns="ref_vd"), "missing ref_vd"),
+    (lambda t: t.assign(extra=1.0), "unexpected extra"),
+    (lambda t: t.assign(ref_x=np.nan), "non-finite"),
+    (lambda t: t[t.history != "b"], "no rows for history 'b'"),
+    (lambda t: t.iloc[:-1], "different lengths"),
+])
+def test_bad_plan_table_is_one_line(change, needle: str) -> None:
+    from uam_pinn.serving import forecasts
+
+    table = _plan_table(plan_of(turning_history(2, seed=2), 1.0), ["a", "b"])
+    with pytest.raises(ValueError, match=needle) as info:
+        forecasts.plans_from_table(change(table), ["a", "b"])
+    assert "\n" not in str(info.value)
+
+
+def test_cli_forecast_with_plan_matches_the_api(tmp_path, capsys) -> None:
+    from uam_pinn.serving import cli
+
+    model = plan_forecaster()
+    save_forecaster(tmp_path / "m", model)
+    hist = turning_history(2, seed=6)
+    plan = plan_of(hist, 3.0, seed=6)
+    rows = []
+    for k, h in zip(["a", "b"], hist):
+        part = pd.DataFrame(h, columns=list(STATES))
+        part.insert(0, "history", k)
+        rows.append(part)
+    pd.concat(rows).to_parquet(tmp_path / "h.parquet")
+    _plan_table(plan, ["a", "b"]).to_parquet(tmp_path / "p.parquet")
+    args = ["forecast", "--model", str(tmp_path / "m"), "--input", str(tmp_path / "h.parquet"),
+            "--output", str(tmp_path / "o.parquet"), "--horizons", "1,2"]
+    assert cli.main(args + ["--plan", str(tmp_path / "p.parquet")]) == 0
+    out = pd.read_parquet(tmp_path / "o.parquet")
+    want = load_forecaster(tmp_path / "m").forecast(hist, [1.0, 2.0], flight_plan=plan)
+    np.testing.assert_allclose(out["x_mean"].to_numpy(), want.mean[..., 0].ravel(), atol=1e-9)
+    # without --plan: one line, nothing written
+    (tmp_path / "o.parquet").unlink()
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "needs --plan" in err and err.count("\n") == 1
+    assert not (tmp_path / "o.parquet").exists()

@@ -3,7 +3,7 @@
     uam-pinn predict --model URI_OR_DIR --input states.parquet --output predictions.parquet
     uam-pinn predict --model URI_OR_DIR --input states.parquet --output traj.parquet --rollout 5
     uam-pinn forecast --model URI_OR_DIR --input history.parquet --output out.parquet
-        --horizons 1,5,10
+        --horizons 1,5,10 [--plan plan.parquet]
     uam-pinn conflict --model cv|imm|DIR --ownship a.parquet --intruder b.parquet --horizon 15
 
 Input: a Parquet (or CSV) table with the 12 state columns (x y z u v w p q r phi theta psi;
@@ -15,7 +15,8 @@ members, the rollout band's half-width / 1.96).
 ``forecast``: the forecaster (``models/forecaster``, ``models:/uam-pinn-forecaster@champion``)
 from measured histories at 200 Hz (``uam_pinn.serving.forecasts``: optional ``history`` and
 ``t`` columns); one output row per history and horizon with ``<s>_mean`` and
-``<s>_sigma_{epistemic,aleatoric,combined}``.
+``<s>_sigma_{epistemic,aleatoric,combined}``. The plan model (``models/forecaster_plan``)
+also needs ``--plan``: the flight plan (``ref_*`` columns) from each history's last sample on.
 """
 
 from __future__ import annotations
@@ -116,8 +117,9 @@ def predict(model_ref: str, input_path: Path, output_path: Path, rollout_s: floa
 
 
 def forecast(model_ref: str, input_path: Path, output_path: Path, horizons: str,
-             seed: int = 0) -> int:
-    """Per-horizon forecasts of each history in ``input_path``; returns the rows written."""
+             seed: int = 0, plan_path: Path | None = None) -> int:
+    """Per-horizon forecasts of each history in ``input_path`` (with the flight plans in
+    ``plan_path`` for the plan model); returns the rows written."""
     from uam_pinn.serving import forecasts
     from uam_pinn.serving.api import load_forecaster
 
@@ -129,7 +131,19 @@ def forecast(model_ref: str, input_path: Path, output_path: Path, horizons: str,
                                                    model.feature.dt_s)
     except ValueError as err:
         raise ValueError(f"{input_path}: {err}") from None
-    out = forecasts.answer_frame(model.forecast(hist, hz, seed=seed), ids)
+    if model.uses_plan and plan_path is None:
+        raise ValueError(f"--model {model_ref}: the plan model needs --plan (a table of "
+                         "ref_x ... ref_psi from each history's last sample on)")
+    if plan_path is not None and not model.uses_plan:
+        raise ValueError(f"--plan {plan_path}: --model {model_ref} was trained without the "
+                         "flight plan; leave --plan out")
+    plan = None
+    if plan_path is not None:
+        try:
+            plan = forecasts.plans_from_table(_read(plan_path), ids)
+        except ValueError as err:
+            raise ValueError(f"{plan_path}: {err}") from None
+    out = forecasts.answer_frame(model.forecast(hist, hz, flight_plan=plan, seed=seed), ids)
     _write(out, output_path)
     return len(out)
 
@@ -260,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--output", required=True, type=Path)
     f.add_argument("--horizons", default="1,5,10", help="seconds, comma-separated")
     f.add_argument("--seed", type=int, default=0, help="seed of the sampled paths")
+    f.add_argument("--plan", type=Path, default=None,
+                   help="plan model only: ref_* table at 200 Hz from each history's last sample")
     s = sub.add_parser("serve", help="HTTP scoring server with request limits "
                        "(uam_pinn.serving.server)")
     s.add_argument("--model", required=True, help="model folder or MLflow URI")
@@ -292,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "positive whole number of bytes")
             return serve(args.model, args.host, args.port, limit, args.allow_extra_columns)
         if args.command == "forecast":
-            rows = forecast(args.model, args.input, args.output, args.horizons, args.seed)
+            rows = forecast(args.model, args.input, args.output, args.horizons, args.seed,
+                            args.plan)
         else:
             rows = predict(args.model, args.input, args.output, args.rollout, args.dt_s)
     except (ValueError, OSError) as err:

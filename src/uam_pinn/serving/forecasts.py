@@ -6,6 +6,11 @@ first, with the 12 state columns (``schema.STATES``: ft, ft/s, rad/s, rad); opti
 contiguous or not, in time order; every history the same length) and a ``t`` column (s),
 checked to step by the model's ``dt_s``. Without ``history`` the whole table is one history.
 
+Plan (the plan model only, ``uam-pinn forecast --plan``): a table of the 7 ``schema.PLAN``
+columns (ref_x ref_y ref_z ft, ref_vn ref_ve ref_vd ft/s, ref_psi rad) at the same 200 Hz, row 0
+at each history's last sample, optionally with the same ``history`` column; every plan the same
+length. Past a plan's end the forecaster holds its last sample.
+
 Answer: one row per history and horizon: ``history``, ``horizon_s`` and, per state,
 ``<s>_mean``, ``<s>_sigma_epistemic``, ``<s>_sigma_aleatoric``, ``<s>_sigma_combined`` (the
 square roots of ``Forecaster.forecast``'s variances), the state at that horizon in physical
@@ -21,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from uam_pinn.data.schema import STATES
+from uam_pinn.data.schema import PLAN, STATES
 from uam_pinn.serving.registry import FORECASTER, OUTPUT_KINDS, PIP_REQUIREMENTS, check_states
 
 HISTORY = "history"
@@ -92,6 +97,35 @@ def histories_from_table(frame: Any, n_samples: int, dt_s: float) -> tuple[np.nd
                 raise ValueError(f"history {k!r}: column {TIME} must increase in steps of "
                                  f"{dt_s:g} s (the model's sample step), oldest row first")
     return np.stack([states[r] for r in rows]), keys
+
+
+def plans_from_table(frame: Any, ids: list) -> np.ndarray:
+    """(N, P, 7) float64 plans of the histories ``ids`` (in that order) from a plan table (see
+    the module docstring); a one-line ValueError naming what is wrong."""
+    if not isinstance(frame, pd.DataFrame):
+        raise ValueError(f"plan must be a table with columns {', '.join(PLAN)}")
+    missing = [c for c in PLAN if c not in frame.columns]
+    extra = [c for c in frame.columns if c not in (*PLAN, HISTORY)]
+    if missing or extra:
+        raise ValueError(f"plan columns must be {', '.join(PLAN)}, optionally {HISTORY}; "
+                         + (f"missing {', '.join(missing)}" if missing else
+                            f"unexpected {', '.join(map(str, extra))}"))
+    values = frame[list(PLAN)].apply(pd.to_numeric, errors="coerce").to_numpy(np.float64)
+    if not np.isfinite(values).all():
+        raise ValueError(f"plan holds {int((~np.isfinite(values)).sum())} missing, non-numeric "
+                         "or non-finite value(s)")
+    plan_ids = (frame[HISTORY].to_numpy() if HISTORY in frame.columns
+                else np.zeros(len(frame), int))
+    rows = []
+    for k in ids:
+        r = np.flatnonzero(plan_ids == k)
+        if not len(r):
+            raise ValueError(f"plan has no rows for history {k!r}")
+        rows.append(r)
+    if len({len(r) for r in rows}) > 1:
+        raise ValueError("plans have different lengths; give every history's plan the same "
+                         "number of samples")
+    return np.stack([values[r] for r in rows])
 
 
 def answer_frame(result, ids: list) -> pd.DataFrame:
