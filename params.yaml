@@ -129,6 +129,7 @@ forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1
     velocity_fps: 0.05
     rate_rps: 0.002
     angle_rad: 0.001
+  kinematic_prior: true     # learn the residual over the step the current body velocity and rates give
   threads: 0                # torch threads (0 = torch default)
 
 forecaster_plan:            # the plan model (stage train_forecaster_plan): the forecaster above, also

@@ -49,8 +49,11 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
     """(name, what changes, config or None = not built, number of seeds)."""
     f = base.feature
     return [
-        ("forecaster", "our defaults (own frame, 1 s history, 0.1 s step, 5-step unroll, "
-         "noise injection)", base, seeds),
+        ("forecaster", "our defaults (own frame, 1 s history, 0.1 s step, kinematic prior, "
+         "5-step unroll, noise injection)", base, seeds),
+        ("- kinematic prior", "the network predicts the whole increment, not its residual "
+         "over the current velocity's step",
+         dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
         ("- noise injection", "no sensor-scale noise on the training inputs",
          dataclasses.replace(base, noise_injection=False), 1),
         ("- multi-step", "single-step training (unroll 1) on the measured state",

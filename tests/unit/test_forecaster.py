@@ -250,3 +250,80 @@ def test_flight_plan_refused_and_bad_config() -> None:
         FeatureConfig(history_step_s=0.0123, step_s=0.0123)
     with pytest.raises(ValueError, match=r"\(\.\.\., 11, 12\)"):
         model.step(np.zeros((2, 5, 12)))
+
+
+# --------------------------------------------------------------------------- kinematic prior
+def test_kinematic_step_matches_hand_computed_cases() -> None:
+    s = torch.zeros(2, 12, dtype=torch.float64)
+    s[:, 3] = 100.0                                    # u = 100 ft/s
+    s[1, 10] = 0.1                                     # pitched up 0.1 rad
+    s[1, 8] = 0.2                                      # yaw rate 0.2 rad/s
+    s[:, 11] = 2.0                                     # any heading: the step is local
+    k = fc.kinematic_step(s, 0.1).numpy()
+    np.testing.assert_allclose(k[0], [10.0] + [0.0] * 11, atol=1e-12)
+    want = np.zeros(12)
+    want[0], want[2] = 10.0 * math.cos(0.1), -10.0 * math.sin(0.1)   # climbing: z decreases
+    want[11] = 0.1 * 0.2 / math.cos(0.1)                             # psi_dot = r / cos(theta)
+    want[9] = 0.1 * 0.2 * math.tan(0.1)                              # phi_dot = r tan(theta)
+    np.testing.assert_allclose(k[1], want, atol=1e-12)
+
+
+def test_zero_residual_with_the_prior_flies_a_straight_line_exactly() -> None:
+    # Zero weights and zero increment mean: the forecast is the kinematic prior alone, which
+    # is exact for steady straight flight at any heading and climb angle.
+    feature = FeatureConfig(kinematic_prior=True)
+    net = NetworkConfig(members=2, hidden=(8,))
+    head = build_head(feature, net)
+    with torch.no_grad():
+        for p in head.body.parameters():
+            p.zero_()
+        head.body.biases[-1][..., 12:] = -30.0
+    norm = FeatureNorm(torch.zeros(feature.n_features), torch.ones(feature.n_features),
+                       torch.zeros(12, dtype=torch.float64), torch.ones(12, dtype=torch.float64))
+    model = Forecaster(feature, net, head, norm)
+    t = np.arange(201) * DT
+    theta, psi, u = 0.05, 0.8, 90.0
+    vel = u * np.array([math.cos(theta) * math.cos(psi), math.cos(theta) * math.sin(psi),
+                        -math.sin(theta)])
+    hist = np.zeros((201, 12))
+    hist[:, 0:3] = np.array([3000.0, -4000.0, -500.0]) + t[:, None] * vel
+    hist[:, 3], hist[:, 10], hist[:, 11] = u, theta, psi
+    out = model.rollout(hist[None], [0.5, 5.0, 15.0], sample_aleatoric=False)
+    for i, h in enumerate([0.5, 5.0, 15.0]):
+        np.testing.assert_allclose(out.mean[0, i, 0:3], hist[-1, 0:3] + h * vel, atol=1e-8)
+    # without the prior the same zero network stands still: the prior is what moves it
+    still = Forecaster(FeatureConfig(), net, head, norm).rollout(hist[None], [5.0],
+                                                                 sample_aleatoric=False)
+    np.testing.assert_allclose(still.mean[0, 0, 0:3], hist[-1, 0:3], atol=1e-8)
+
+
+@pytest.mark.parametrize("angle", [0.9, -2.2])
+def test_forecast_with_the_prior_stays_equivariant(angle: float) -> None:
+    base = random_forecaster()
+    feature = FeatureConfig(kinematic_prior=True)
+    model = Forecaster(feature, base.net, base.head, base.norm)
+    hist = turning_history(3, seed=8)
+    a = model.rollout(hist, [1.0, 5.0], np.random.default_rng(2))
+    b = model.rollout(transform(hist, angle, (5000.0, 5000.0)), [1.0, 5.0],
+                      np.random.default_rng(2))
+    np.testing.assert_allclose(b.mean[..., 0:3], transform(a.mean, angle, (5000.0, 5000.0))[..., 0:3],
+                               rtol=0, atol=1e-6)
+
+
+def test_training_with_the_prior_learns_a_smaller_residual() -> None:
+    # On steady turning flight most of each increment is the kinematic step: the residual the
+    # network must learn (the normalisation's increment std) is far smaller than the increment.
+    from test_forecaster_plan import _frame
+
+    from uam_pinn.training import forecaster as tf
+
+    frame = _frame(2, 3.0)
+    plain = tf.build_sequences(frame, FeatureConfig(), 2, 0.5)
+    std_plain = tf.fit_norm(plain, FeatureConfig()).inc_std.numpy()
+    std_prior = tf.fit_norm(plain, FeatureConfig(kinematic_prior=True)).inc_std.numpy()
+    assert std_prior[0] < 0.2 * std_plain[0]            # forward position increment
+    cfg = tf.ForecasterTrainConfig(feature=FeatureConfig(kinematic_prior=True), members=2,
+                                   hidden=(16,), epochs=1, unroll=2, origins_stride_s=0.5,
+                                   batch_size=64)
+    model, _ = tf.train_forecaster(frame, frame, cfg)
+    assert model.feature.kinematic_prior

@@ -20,7 +20,8 @@ nothing absolute, so the equivariance holds with the plan shifted and rotated al
 
 The network (``models.ensemble``: M members, mean + softplus-variance head) predicts the
 *local increment* over one step: R(-psi_L) (p' - p_L), then u v w p q r, phi theta and psi
-differences (``local_increment``). ``compose`` is its exact inverse: the position increment is
+differences (``local_increment``); with ``FeatureConfig.kinematic_prior`` only its residual over
+``kinematic_step`` (the step the current body velocity and rates would give). ``compose`` is its exact inverse: the position increment is
 rotated back with the exact rotation by the current psi and added. Inference runs in float64
 (a float64 copy of the trained float32 weights), so a 5 km shift changes the forecast by
 about 1e-10 ft rather than float32's 1e-3 ft.
@@ -57,6 +58,7 @@ from uam_pinn.models.store import (
     save_tensors,
     tensor_digest,
 )
+from uam_pinn.physics.frames import body_to_ned, euler_rates
 
 FORMAT = "forecaster-v1"
 WEIGHTS = "forecaster.safetensors"
@@ -89,9 +91,15 @@ class FeatureConfig:
     dt_s: float = 0.005
     #: Seconds after each step's start at which the flight plan is fed (empty: no plan input).
     plan_lookahead_s: tuple[float, ...] = ()
+    #: The network predicts the increment's residual over ``kinematic_step`` (the step the
+    #: current body velocity and rates would give) instead of the whole increment.
+    kinematic_prior: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan_lookahead_s", tuple(self.plan_lookahead_s))
+        if not isinstance(self.kinematic_prior, bool):
+            raise ValueError(f"FeatureConfig.kinematic_prior = {self.kinematic_prior!r}: must be "
+                             "true or false")
         for i, value in enumerate(self.plan_lookahead_s):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
                     and (value == 0 or _whole(value, self.dt_s))):
@@ -195,6 +203,24 @@ def plan_points(plan: np.ndarray, config: FeatureConfig, n_steps: int) -> np.nda
     n_p = plan.shape[-2]
     idx = (config.stride * np.arange(n_steps)[:, None] + config.plan_offsets[None, :])
     return plan[..., np.minimum(idx, n_p - 1), :]
+
+
+def kinematic_step(base: torch.Tensor, dt_s: float) -> torch.Tensor:
+    """Local-frame increment (..., 12) over ``dt_s`` if the body velocity and rates of ``base``
+    (..., 12) held (one Euler step of the kinematics, no forces): position = dt x the body
+    velocity rotated into the heading-aligned level frame (``physics.frames.body_to_ned`` with
+    psi = 0), phi theta psi = dt x ``physics.frames.euler_rates``; u v w p q r unchanged. Uses no
+    absolute x, y or psi, so the forecaster stays equivariant."""
+    phi, theta = base[..., 9], base[..., 10]
+    pos = body_to_ned(base[..., 3:6], phi, theta, torch.zeros_like(phi))
+    rates = torch.stack(euler_rates(base[..., 6], base[..., 7], base[..., 8], phi, theta), -1)
+    return torch.cat([pos * dt_s, torch.zeros_like(base[..., 3:9]), rates * dt_s], -1)
+
+
+def prior_increment(base: torch.Tensor, config: FeatureConfig) -> torch.Tensor | float:
+    """The part of the local increment the network does not learn: ``kinematic_step`` over one
+    learned step with ``config.kinematic_prior``, else 0."""
+    return kinematic_step(base, config.step_s) if config.kinematic_prior else 0.0
 
 
 def local_increment(base: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
@@ -357,7 +383,8 @@ class Forecaster:
         nrm = self._norm64
         x = (step_inputs(buffer, points) - nrm.feat_mean) / nrm.feat_std
         mean, var = self._inference_head()(x)
-        return mean * nrm.inc_std + nrm.inc_mean, var * nrm.inc_std ** 2
+        prior = prior_increment(buffer[..., -1, :], self.feature)
+        return mean * nrm.inc_std + nrm.inc_mean + prior, var * nrm.inc_std ** 2
 
     def _check_points(self, points: torch.Tensor | None) -> None:
         n_l = len(self.feature.plan_lookahead_s)

@@ -394,6 +394,7 @@ class ForecasterParams(_Section):
     patience: Annotated[int, Field(ge=1, le=10_000)] = 3
     max_val_sequences: Annotated[int, Field(ge=1, le=10_000_000)] = 20_000
     noise: ForecasterNoiseParams = ForecasterNoiseParams()
+    kinematic_prior: bool = True
     threads: Annotated[int, Field(ge=0, le=256)] = 0
 
     @model_validator(mode="after")

@@ -11,7 +11,8 @@ rotated by its -psi): the features and the loss are invariant to that, and it ke
 exact enough at any distance from the NED origin.
 
 The unroll: step k predicts, per member, the local increment from its current state (step 0:
-the noisy measured one) to the *true* state k steps ahead; the loss is the Gaussian NLL of that
+the noisy measured one) to the *true* state k steps ahead (with the kinematic prior: the
+increment less ``models.forecaster.kinematic_step`` of the current state); the loss is the Gaussian NLL of that
 increment in normalised units (beta-NLL with ``beta`` > 0), summed over members, averaged over
 batch, states and steps (step k weighted ``step_decay ** k``). The next state is the member's
 mean prediction composed exactly; gradients flow through the whole unroll.
@@ -37,6 +38,7 @@ from uam_pinn.models.forecaster import (
     build_head,
     compose,
     local_increment,
+    prior_increment,
     step_inputs,
 )
 
@@ -176,20 +178,22 @@ def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
                      torch.from_numpy(np.concatenate(plans)).float() if plans else None)
 
 
-def fit_norm(seq: Sequences) -> FeatureNorm:
+def fit_norm(seq: Sequences, feature: FeatureConfig = FeatureConfig()) -> FeatureNorm:
     """Normalisation from the training sequences: features of the measured buffers, one-step
-    local increments from the latest measured state to the truth one step ahead."""
+    local increments from the latest measured state to the truth one step ahead (less the
+    kinematic prior, when the feature config has it)."""
     buf = seq.buffer.double()
     inc = local_increment(buf[:, -1, :], seq.truth[:, 0, :].double())
+    inc = inc - prior_increment(buf[:, -1, :], feature)
     points = None if seq.plan is None else seq.plan[:, 0].double()
     return FeatureNorm.fit(step_inputs(buf, points).numpy(), inc.numpy())
 
 
 def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tensor,
-                beta: float = 0.0, step_decay: float = 1.0, plan: torch.Tensor | None = None
-                ) -> dict[str, torch.Tensor]:
+                beta: float = 0.0, step_decay: float = 1.0, plan: torch.Tensor | None = None,
+                feature: FeatureConfig = FeatureConfig()) -> dict[str, torch.Tensor]:
     """Multi-step loss of one batch: ``buffer`` (B, K, 12), ``truth`` (B, U, 12), ``plan``
-    (B, U, L, 7) for the plan model.
+    (B, U, L, 7) for the plan model; ``feature`` says whether the kinematic prior is added.
 
     Returns:
         {"nll": weighted mean per-step NLL summed over members (the loss),
@@ -205,7 +209,9 @@ def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tens
         points = None if plan is None else plan[:, k].unsqueeze(0).expand(m, -1, -1, -1)
         x = (step_inputs(buf, points) - norm.feat_mean) / norm.feat_std
         mean, var = head(x)
-        target = (local_increment(base, truth[:, k, :].unsqueeze(0)) - norm.inc_mean) / norm.inc_std
+        prior = prior_increment(base, feature)
+        target = (local_increment(base, truth[:, k, :].unsqueeze(0)) - prior - norm.inc_mean
+                  ) / norm.inc_std
         err2 = (mean - target) ** 2
         nll = 0.5 * (torch.log(var) + err2 / var)
         if beta > 0:
@@ -216,7 +222,7 @@ def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tens
         weights += w
         sq = sq + err2.detach().mean()
         terms[f"nll_step_{k + 1}"] = per_member.detach().mean()
-        nxt = compose(base, mean * norm.inc_std + norm.inc_mean)
+        nxt = compose(base, mean * norm.inc_std + norm.inc_mean + prior)
         buf = torch.cat([buf[..., 1:, :], nxt.unsqueeze(-2)], -2)
     terms["nll"] = total / weights
     terms["mse"] = sq / truth.shape[1]
@@ -232,7 +238,8 @@ def evaluate_loss(head, norm: FeatureNorm, seq: Sequences, config: ForecasterTra
     for start in range(0, n, 4 * config.batch_size):
         sl = slice(start, start + 4 * config.batch_size)
         terms = unroll_loss(head, norm, seq.buffer[sl], seq.truth[sl], config.beta,
-                            config.step_decay, None if seq.plan is None else seq.plan[sl])
+                            config.step_decay, None if seq.plan is None else seq.plan[sl],
+                            config.feature)
         w = seq.buffer[sl].shape[0] / n
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v) * w
@@ -263,7 +270,7 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
     tr = build_sequences(train, feature, config.unroll, config.origins_stride_s)
     va = _subset(build_sequences(val, feature, config.unroll, config.origins_stride_s),
                  config.max_val_sequences, config.seed)
-    norm = fit_norm(tr)
+    norm = fit_norm(tr, feature)
     norm32 = norm.to(torch.float32)
     net = NetworkConfig(members=config.members, hidden=tuple(config.hidden),
                         activation=config.activation, seed=config.seed)
@@ -286,7 +293,7 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
             if config.noise_injection:
                 buf = buf + torch.randn(buf.shape, generator=gen) * sigma
             terms = unroll_loss(head, norm32, buf, tr.truth[idx], config.beta, config.step_decay,
-                                None if tr.plan is None else tr.plan[idx])
+                                None if tr.plan is None else tr.plan[idx], feature)
             opt.zero_grad(set_to_none=True)
             terms["nll"].backward()
             opt.step()
