@@ -213,3 +213,27 @@ def test_cli_with_a_forecaster_folder(tmp_path, capsys, side_ft, expect_high) ->
     p = float(out.split("=")[1].split()[0])
     assert (p > 0.9) if expect_high else (p < 0.01), out
     assert "forecaster's sampled paths" in out
+
+
+def test_plan_model_gets_each_aircrafts_plan_and_refuses_without_one() -> None:
+    """forecast_forecasters hands the plan model one plan per history (pair-major, as the
+    histories): the forecast equals the model's own rollout with that plan; no plan: refused."""
+    from test_forecaster_plan import plan_forecaster, plan_of
+    from test_forecaster import turning_history
+
+    from uam_pinn.conflict import evaluate as cf
+
+    model = plan_forecaster()
+    settings = cf.ConflictSettings(horizon_s=3.0, step_s=0.5, history_s=1.0)
+    hist = turning_history(4, seed=3)
+    plans = plan_of(hist, 3.0, seed=4)
+    got = cf.forecast_forecasters(hist, {"forecaster_plan": model}, settings, plans=plans)
+    rng = np.random.default_rng([settings.seed, 0xC2, 0])
+    want = model.rollout(hist[:, -model.feature.n_samples:], settings.horizons_s, rng=rng,
+                         flight_plan=plans).forecast
+    np.testing.assert_array_equal(got["forecaster_plan"].pos_mean, want.pos_mean)
+    other = cf.forecast_forecasters(hist, {"forecaster_plan": model}, settings,
+                                    plans=plans[::-1].copy())
+    assert np.abs(other["forecaster_plan"].pos_mean - want.pos_mean).max() > 1e-3
+    with pytest.raises(ValueError, match="flight plan"):
+        cf.forecast_forecasters(hist, {"forecaster_plan": model}, settings)

@@ -37,3 +37,32 @@ def test_tiny_set_simulates_and_round_trips() -> None:
     back = EncounterSet.from_frames(*es.to_frames())
     np.testing.assert_array_equal(back.future_true, es.future_true)
     assert back.separation == es.separation and back.dt_s == pytest.approx(cfg.dt_s)
+
+
+def test_the_flight_plan_is_recorded_and_is_the_one_flown() -> None:
+    cfg = EncounterConfig(n_pairs=2, seed=5, horizon_s=3.0, history_s=1.0, lead_in_s=2.0,
+                          cpa_time_s=(1.0, 2.0), chunk_pairs=2)
+    es = simulate_encounters(cfg)
+    assert es.history_plan.shape == (2, 2, 201, 7) and es.future_plan.shape == (2, 2, 60, 7)
+    # the controller tracks the plan: true position within 60 ft of the planned one, heading
+    # within 0.3 rad, through the history and the horizon
+    for plan, true in ((es.history_plan, es.history_true), (es.future_plan, es.future_true)):
+        assert np.abs(plan[..., 0:3] - true[..., 0:3]).max() < 60.0
+        dpsi = np.angle(np.exp(1j * (plan[..., 6] - true[..., 11])))
+        assert np.abs(dpsi).max() < 0.3
+    # the plan from the forecast time at 200 Hz: sample 0 at t = 0, held between the stored
+    # 0.05 s samples, so every 10th sample is a stored one
+    p200 = es.plan_from_origin()
+    assert p200.shape == (2, 2, 1 + 60 * 10, 7)
+    np.testing.assert_array_equal(p200[:, :, 0], es.history_plan[:, :, -1])
+    np.testing.assert_array_equal(p200[:, :, 10::10], es.future_plan)
+    back = EncounterSet.from_frames(*es.to_frames())
+    np.testing.assert_array_equal(back.future_plan, es.future_plan)
+    np.testing.assert_array_equal(back.history_plan, es.history_plan)
+    # a file written before the plan columns loads without them
+    states, pairs = es.to_frames()
+    old = EncounterSet.from_frames(states.drop(columns=[c for c in states if c.startswith("ref_")]),
+                                   pairs)
+    assert old.history_plan is None
+    with pytest.raises(ValueError, match="rerun the encounters stage"):
+        old.plan_from_origin()
