@@ -488,6 +488,7 @@ stages:
       - data/encounters
       - models/pinn
       - models/forecaster
+      - models/forecaster_plan
       - src/uam_pinn/conflict
       - src/uam_pinn/evaluation
       - src/uam_pinn/models

@@ -181,7 +181,8 @@ conflict:                   # P(loss of separation) scored against the simulated
   max_members: 10           # one-step ensembles (the PINN) roll out their first 10 members here
                             # (50: 180 s of the stage, cut for the 30-minute budget)
   imm_tune: true
-  models: [pinn, forecaster]   # learned models scored besides constant velocity and the IMM
+  models: [pinn, forecaster, forecaster_plan]   # learned models scored besides CV and the IMM
+                            # (forecaster_plan also sees both aircraft's flight plans)
 
 tracking:
   required: false           # false: tracking server unreachable -> one warning, outputs still written

@@ -5,8 +5,10 @@
 
 Fits constant velocity's Gaussian spread and tunes the IMM on the validation encounters, then
 forecasts both aircraft of every scored pair (CV + spread, IMM, and the models named in
-``conflict.models``: the paper's one-step models rolled out, the forecaster with its own
-rollout), turns each pair's forecasts into P(LoS) per separation minimum
+``conflict.models``: the paper's one-step models rolled out, the forecasters with their own
+rollout, the plan model with both aircraft's flight plans; each forecaster also as
+``<name>_recal``, its variance rescaled per horizon and axis on the validation encounters as
+constant velocity's spread is), turns each pair's forecasts into P(LoS) per separation minimum
 and scores them against the realised outcomes. Writes reports/metrics/conflict.json,
 reports/tables/conflict.{md,csv} and reports/figures/extra_conflict_reliability.png.
 """
@@ -41,7 +43,12 @@ def _load(directory: Path, prefix: str) -> EncounterSet:
 
 def model_dir(models_dir: Path, name: str) -> Path:
     """Where a model named in ``conflict.models`` lives (as the train stages write them)."""
-    return models_dir / name if name in ("pinn", "forecaster") else models_dir / "baselines" / name
+    return (models_dir / name if name in ("pinn", *FORECASTERS)
+            else models_dir / "baselines" / name)
+
+
+#: Models of ``conflict.models`` that are multi-step forecasters (own rollout, own loader).
+FORECASTERS = ("forecaster", "forecaster_plan")
 
 
 def _flat(a: np.ndarray) -> np.ndarray:
@@ -66,17 +73,22 @@ def main(argv: list[str] | None = None) -> int:
         seed=params.base.seed)
     # Everything that can be refused is checked before any output is written.
     models = {name: load_predictor(model_dir(args.models_dir, name))
-              for name in c.models if name != "forecaster"}
+              for name in c.models if name not in FORECASTERS}
     forecasters = {name: load_forecaster(model_dir(args.models_dir, name))
-                   for name in c.models if name == "forecaster"}
+                   for name in c.models if name in FORECASTERS}
     test, keep = _load(args.encounters_dir, "")
     val, val_keep = _load(args.encounters_dir, "val_")
+    plans = (_flat(test.plan_from_origin()[keep])
+             if any(f.uses_plan for f in forecasters.values()) else None)
     with tracking.stage_run("conflict", {"base": params.base, "encounters": e, "conflict": c},
                             required=params.tracking.required) as run:
         t0 = time.perf_counter()
         vh = _flat(val.history[val_keep])
         vt = _flat(cf.truth_at(val.t_future, val.future_true[val_keep], settings.horizons_s))
         spread, imm_cfg, chosen = cf.fit_baselines(vh, vt, settings)
+        vplans = (_flat(val.plan_from_origin()[val_keep]) if plans is not None else None)
+        scales, chosen["recalibration_variance_factor_NED"] = cf.recalibrate(
+            vh, vt, forecasters, settings, vplans)
         hist = _flat(test.history[keep])
         t_fc = {}
         t1 = time.perf_counter()
@@ -86,7 +98,10 @@ def main(argv: list[str] | None = None) -> int:
         forecasts.update(cf.forecast_models(hist, models, settings))
         t_fc["models"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        forecasts.update(cf.forecast_forecasters(hist, forecasters, settings))
+        fc_models = cf.forecast_forecasters(hist, forecasters, settings, plans)
+        forecasts.update(fc_models)
+        forecasts.update({f"{name}_recal": scales[name].apply(fc)
+                          for name, fc in fc_models.items()})
         t_fc["forecasters"] = time.perf_counter() - t1
         outcomes = {lv: test.outcome(*sep)[keep]
                     for lv, sep in zip(test.level_names, test.separation)}

@@ -20,6 +20,7 @@ from uam_pinn.conflict import scoring
 from uam_pinn.conflict.probability import loss_of_separation
 from uam_pinn.evaluation.forecasts import OriginSet, model_forecast
 from uam_pinn.evaluation.protocol import ProtocolConfig
+from uam_pinn.evaluation.recalibration import VarianceScale
 from uam_pinn.models import kalman
 from uam_pinn.models.forecaster import Forecaster
 from uam_pinn.models.kinematic import Forecast, GaussianSpread, constant_velocity
@@ -104,15 +105,31 @@ def forecast_models(history: np.ndarray, models: dict[str, Predictor],
 
 
 def forecast_forecasters(history: np.ndarray, forecasters: dict[str, Forecaster],
-                         settings: ConflictSettings) -> dict[str, Forecast]:
+                         settings: ConflictSettings, plans: np.ndarray | None = None
+                         ) -> dict[str, Forecast]:
     """The multi-step forecasters from the last ``history_s`` of each measured history (one
-    sampled path per member, as in the forecast protocol)."""
+    sampled path per member, as in the forecast protocol); a plan model also gets ``plans``
+    (one flight plan per history, (N, P, 7) at the history's step from its last sample)."""
     out = {}
     for i, (name, model) in enumerate(forecasters.items()):
         rng = np.random.default_rng([settings.seed, 0xC2, i])
         hist = history[:, -model.feature.n_samples:]
-        out[name] = model.rollout(hist, settings.horizons_s, rng=rng).forecast
+        if model.uses_plan and plans is None:
+            raise ValueError(f"{name}: the plan model needs each aircraft's flight plan")
+        plan = plans if model.uses_plan else None
+        out[name] = model.rollout(hist, settings.horizons_s, rng=rng, flight_plan=plan).forecast
     return out
+
+
+def recalibrate(val_history: np.ndarray, val_truth_pos: np.ndarray,
+                forecasters: dict[str, Forecaster], settings: ConflictSettings,
+                val_plans: np.ndarray | None = None) -> tuple[dict[str, VarianceScale], dict]:
+    """Per-horizon, per-axis variance factors of each forecaster fitted on the validation
+    aircraft (``evaluation.recalibration``, 95 % central bands), as constant velocity's spread
+    is: the ``<name>_recal`` rows."""
+    val_fc = forecast_forecasters(val_history, forecasters, settings, val_plans)
+    scales = {name: VarianceScale.fit(fc, val_truth_pos) for name, fc in val_fc.items()}
+    return scales, {name: s.factor.tolist() for name, s in scales.items()}
 
 
 def forecast_baselines(history: np.ndarray, spread: GaussianSpread, imm_cfg: kalman.ImmConfig,

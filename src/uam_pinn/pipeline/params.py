@@ -469,8 +469,9 @@ class ConflictParams(_Section):
     n_paths: Annotated[int, Field(ge=2, le=1000)] = 8
     max_members: Annotated[int, Field(ge=1, le=10_000)] = 10
     imm_tune: bool = True
-    models: Annotated[list[Literal["pinn", "physics_free", "standard_nn", "gmr", "forecaster"]],
-                      Field(max_length=5)] = ["pinn", "forecaster"]
+    models: Annotated[list[Literal["pinn", "physics_free", "standard_nn", "gmr", "forecaster",
+                                   "forecaster_plan"]],
+                      Field(max_length=6)] = ["pinn", "forecaster", "forecaster_plan"]
 
 
 class TrackingParams(_Section):

@@ -56,7 +56,8 @@ def write_outputs(summary: dict, out_dir: Path) -> None:
             + (f" One-step ensembles (the paper's PINN) roll out their first "
                f"{summary['settings']['max_members']} members here."
                if summary["settings"].get("max_members") else "")
-            + " The plan model is not scored: the encounters carry no flight plan.\n\n"
+            + " forecaster_plan also sees both aircraft's flight plans (the reference each "
+            "controller tracks); the other models see the measured histories only.\n\n"
             + _md(df) + "\n")
     io.write_text(out_dir / "tables" / "conflict.md", text)
     levels = list(next(iter(summary["models"].values())))

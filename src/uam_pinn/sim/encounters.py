@@ -23,6 +23,9 @@ conflicts to clear misses. Each aircraft has its own mean wind (horizontal, rand
 Dryden turbulence level and sensor noise; no glitches by default (a surveillance tracker drops
 outliers).
 
+Each aircraft's flight plan (the reference its controller tracks: position, NED velocity,
+heading; ``data.schema.PLAN``) is stored beside its states, so a plan model can be scored.
+
 Outcomes come from the TRUE states at the full rate over [t_f, t_f + horizon_s]: minimum
 horizontal and vertical separation, the realised closest approach (time and horizontal miss),
 and per separation minimum (h_ft, v_ft) whether and when both separations were first below it
@@ -40,13 +43,13 @@ from typing import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from uam_pinn.data.schema import REGIMES, STATES, TRUE_STATES, TURBULENCE_LEVELS
+from uam_pinn.data.schema import PLAN, REGIMES, STATES, TRUE_STATES, TURBULENCE_LEVELS
 from uam_pinn.physics.constants import G_FTPS2 as G
 from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
 from uam_pinn.sim.config import GlitchConfig, SensorNoiseConfig
 from uam_pinn.sim.reference import RunPlan
 from uam_pinn.sim.sensors import measure
-from uam_pinn.sim.simulate import RunEnvironment, integrate_chunk, prepare_chunk
+from uam_pinn.sim.simulate import LOGGED, RunEnvironment, integrate_chunk, prepare_chunk
 from uam_pinn.sim.turbulence import STATE_DIM, TURBULENCE_W20_KT
 from uam_pinn.sim.vehicle import LiftCruiseVehicle
 
@@ -120,6 +123,10 @@ class EncounterSet:
         history, history_true: (P, 2, Th, 12) measured / true states.
         t_future: (Tf,) s after the forecast time (future_step_s .. horizon_s).
         future, future_true: (P, 2, Tf, 12) measured / true states.
+        history_plan, future_plan: (P, 2, Th, 7) / (P, 2, Tf, 7) the flight plan each aircraft
+            flies (``data.schema.PLAN``: the reference position, NED velocity and heading its
+            controller tracks) at the same times; None for files written before the plan was
+            recorded.
         pairs: one row per pair: labels (regimes, turbulence, winds, planned geometry),
             ``diverged`` and the outcomes (``min_h_sep_ft``, ``min_v_sep_ft``, ``t_cpa_s``,
             ``miss_h_ft`` and, per minimum, ``los_<name>`` / ``t_los_<name>_s``, NaN if none).
@@ -136,6 +143,8 @@ class EncounterSet:
     pairs: pd.DataFrame
     separation: tuple[tuple[float, float], ...]
     dt_s: float
+    history_plan: np.ndarray | None = None
+    future_plan: np.ndarray | None = None
 
     @property
     def n_pairs(self) -> int:
@@ -149,6 +158,18 @@ class EncounterSet:
         """(P,) bool: realised loss of separation at minimum (h_ft, v_ft)."""
         return self.pairs[f"los_{level_name(h_ft, v_ft)}"].to_numpy(bool)
 
+    def plan_from_origin(self) -> np.ndarray:
+        """(P, 2, 1 + Tf * k, 7) each aircraft's plan from the forecast time on at the history's
+        step ``dt_s`` (a plan model's ``flight_plan``): sample 0 at t = 0, each stored future
+        sample (every ``future_step_s`` = k samples) held over the k samples up to it."""
+        if self.history_plan is None or self.future_plan is None:
+            raise ValueError("these encounters predate the recorded flight plan (no ref_* "
+                             "columns); rerun the encounters stage")
+        k = int(round((self.t_future[1] - self.t_future[0]) / self.dt_s)) if len(
+            self.t_future) > 1 else int(round(self.t_future[0] / self.dt_s))
+        held = np.repeat(self.future_plan, k, axis=2)
+        return np.concatenate([self.history_plan[:, :, -1:], held], axis=2)
+
     def to_frames(self) -> tuple[pd.DataFrame, pd.DataFrame]:
         """(states, pairs): states one row per pair, aircraft and sample (``t`` s from the
         forecast time; measured ``STATES`` and ``TRUE_STATES``)."""
@@ -161,6 +182,9 @@ class EncounterSet:
                 "t": np.tile(t, p * a)}
         data.update({s: meas[..., i].ravel() for i, s in enumerate(STATES)})
         data.update({s: true[..., i].ravel() for i, s in enumerate(TRUE_STATES)})
+        if self.history_plan is not None and self.future_plan is not None:
+            plan = np.concatenate([self.history_plan, self.future_plan], axis=2)
+            data.update({s: plan[..., i].ravel() for i, s in enumerate(PLAN)})
         pairs = self.pairs.copy()
         pairs.attrs = {}
         return pd.DataFrame(data), pairs
@@ -181,11 +205,15 @@ class EncounterSet:
         s = states.iloc[order]
         meas = s[list(STATES)].to_numpy(np.float64).reshape(p, 2, len(t), 12)
         true = s[list(TRUE_STATES)].to_numpy(np.float64).reshape(p, 2, len(t), 12)
+        plan = (s[list(PLAN)].to_numpy(np.float64).reshape(p, 2, len(t), len(PLAN))
+                if all(c in states.columns for c in PLAN) else None)
         th = t <= 1e-9
         levels = tuple(parse_level(c[4:]) for c in pairs.columns if c.startswith("los_"))
         dt = float(np.median(np.diff(t[th]))) if th.sum() > 1 else float("nan")
         return cls(t[th], meas[:, :, th], true[:, :, th], t[~th], meas[:, :, ~th],
-                   true[:, :, ~th], pairs.reset_index(drop=True), levels, dt)
+                   true[:, :, ~th], pairs.reset_index(drop=True), levels, dt,
+                   None if plan is None else plan[:, :, th],
+                   None if plan is None else plan[:, :, ~th])
 
 
 def level_name(h_ft: float, v_ft: float) -> str:
@@ -351,6 +379,8 @@ def simulate_pairs(cfg: EncounterConfig, pairs: list[int]) -> dict:
     with np.errstate(all="ignore"):
         result = integrate_chunk(vehicle, inputs, cfg.dt_s, n_steps, window)
     truth = np.ascontiguousarray(result.samples[..., :12])  # (2P, window, 12) from lead-in
+    # the plan each aircraft flies, as the integrator records it (the dataset's ref_* columns)
+    ref = np.ascontiguousarray(result.samples[..., len(LOGGED) - len(PLAN):])
     diverged = result.diverged.reshape(len(pairs), 2).any(axis=1)
     del result
     meas = np.empty_like(truth)
@@ -361,6 +391,7 @@ def simulate_pairs(cfg: EncounterConfig, pairs: list[int]) -> dict:
     p = len(pairs)
     truth = truth.reshape(p, 2, window, 12)
     meas = meas.reshape(p, 2, window, 12)
+    ref = ref.reshape(p, 2, window, len(PLAN))
     fut = np.arange(n_hist - 1 + stride, window, stride)
     pos = truth[:, :, n_hist - 1:, 0:3]
     outs = outcomes(pos[:, 0], pos[:, 1], cfg.dt_s, cfg.separation)
@@ -369,6 +400,7 @@ def simulate_pairs(cfg: EncounterConfig, pairs: list[int]) -> dict:
         row.update({k: v[j].item() for k, v in outs.items()})
     return {"history": meas[:, :, :n_hist].copy(), "history_true": truth[:, :, :n_hist].copy(),
             "future": meas[:, :, fut].copy(), "future_true": truth[:, :, fut].copy(),
+            "history_plan": ref[:, :, :n_hist].copy(), "future_plan": ref[:, :, fut].copy(),
             "rows": rows}
 
 
@@ -391,13 +423,13 @@ def simulate_encounters(cfg: EncounterConfig,
     results = list(remote(_job, jobs)) if remote is not None else [_job(j) for j in jobs]
     _, _, n_hist, stride = _grid(cfg)
     cat = {k: np.concatenate([r[k] for r in results]) for k in
-           ("history", "history_true", "future", "future_true")}
+           ("history", "history_true", "future", "future_true", "history_plan", "future_plan")}
     pairs = pd.DataFrame([row for r in results for row in r["rows"]])
     t_hist = (np.arange(n_hist) - (n_hist - 1)) * cfg.dt_s
     t_fut = np.arange(1, cat["future"].shape[2] + 1) * stride * cfg.dt_s
     return EncounterSet(t_hist, cat["history"], cat["history_true"], t_fut, cat["future"],
                         cat["future_true"], pairs, tuple(tuple(s) for s in cfg.separation),
-                        cfg.dt_s)
+                        cfg.dt_s, cat["history_plan"], cat["future_plan"])
 
 
 def _job(args: tuple[EncounterConfig, list[int]]) -> dict:
