@@ -87,12 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         vt = _flat(cf.truth_at(val.t_future, val.future_true[val_keep], settings.horizons_s))
         spread, imm_cfg, chosen = cf.fit_baselines(vh, vt, settings)
         vplans = (_flat(val.plan_from_origin()[val_keep]) if plans is not None else None)
+        plan_spread = cf.fit_plan_spread(vplans, vt, settings) if vplans is not None else None
         scales, chosen["recalibration_variance_factor_NED"] = cf.recalibrate(
             vh, vt, forecasters, settings, vplans)
         hist = _flat(test.history[keep])
         t_fc = {}
         t1 = time.perf_counter()
-        forecasts = cf.forecast_baselines(hist, spread, imm_cfg, settings)
+        forecasts = cf.forecast_baselines(hist, spread, imm_cfg, settings, plans, plan_spread)
         t_fc["baselines"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         forecasts.update(cf.forecast_models(hist, models, settings))

@@ -278,3 +278,17 @@ def test_cli_forecast_with_plan_matches_the_api(tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert "needs --plan" in err and err.count("\n") == 1
     assert not (tmp_path / "o.parquet").exists()
+
+
+def test_plan_following_reads_the_plan_at_each_horizon_and_holds_its_end() -> None:
+    from uam_pinn.models.kinematic import plan_following
+
+    plan = np.zeros((1, 301, 7))
+    plan[0, :, 0] = np.arange(301) * 0.5          # x: 0.5 ft per 5 ms sample = 100 ft/s
+    plan[0, :, 3] = 100.0
+    fc = plan_following(plan, DT, (0.5, 1.0, 2.0))  # 2 s lies past the plan's 1.5 s
+    np.testing.assert_allclose(fc.pos_mean[0, :, 0], [50.0, 100.0, 150.0])
+    np.testing.assert_allclose(fc.vel_mean[0, :, 0], 100.0)
+    assert fc.pos_var is None
+    with pytest.raises(ValueError, match=r"\(N, P, 7\)"):
+        plan_following(plan[0], DT, (1.0,))

@@ -23,7 +23,12 @@ from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.evaluation.recalibration import VarianceScale
 from uam_pinn.models import kalman
 from uam_pinn.models.forecaster import Forecaster
-from uam_pinn.models.kinematic import Forecast, GaussianSpread, constant_velocity
+from uam_pinn.models.kinematic import (
+    Forecast,
+    GaussianSpread,
+    constant_velocity,
+    plan_following,
+)
 from uam_pinn.models.predictor import EnsemblePredictor, Predictor
 
 
@@ -133,11 +138,24 @@ def recalibrate(val_history: np.ndarray, val_truth_pos: np.ndarray,
 
 
 def forecast_baselines(history: np.ndarray, spread: GaussianSpread, imm_cfg: kalman.ImmConfig,
-                       settings: ConflictSettings) -> dict[str, Forecast]:
+                       settings: ConflictSettings, plans: np.ndarray | None = None,
+                       plan_spread: GaussianSpread | None = None) -> dict[str, Forecast]:
+    """CV + its validation spread, the IMM and, given the plans and their validation spread,
+    plan following (the naive forecast that knows the plan)."""
     h = settings.horizons_s
-    return {"constant_velocity": spread.apply(constant_velocity(history, settings.dt_s, h,
-                                                                settings.fit_window_s)),
-            "imm": kalman.imm_forecast(history, settings.dt_s, h, imm_cfg)}
+    out = {"constant_velocity": spread.apply(constant_velocity(history, settings.dt_s, h,
+                                                               settings.fit_window_s)),
+           "imm": kalman.imm_forecast(history, settings.dt_s, h, imm_cfg)}
+    if plans is not None and plan_spread is not None:
+        out["plan_following"] = plan_spread.apply(plan_following(plans, settings.dt_s, h))
+    return out
+
+
+def fit_plan_spread(val_plans: np.ndarray, val_truth_pos: np.ndarray,
+                    settings: ConflictSettings) -> GaussianSpread:
+    """Plan following's Gaussian spread per horizon and axis, from validation aircraft."""
+    return GaussianSpread.fit(plan_following(val_plans, settings.dt_s, settings.horizons_s),
+                              val_truth_pos)
 
 
 def pair_probabilities(fc: Forecast, settings: ConflictSettings, origins: np.ndarray | None

@@ -47,6 +47,8 @@ from uam_pinn.physics.frames import body_to_ned
 KINEMATIC = {"constant_velocity": kinematic.constant_velocity,
              "constant_acceleration": kinematic.constant_acceleration,
              "constant_turn": kinematic.constant_turn}
+#: The naive baseline that knows the flight plan (scored where the origins carry it).
+PLAN_FOLLOWING = "plan_following"
 #: Suffix of a recalibrated forecaster's row.
 RECAL = "_recal"
 FORECAST_COLUMNS = ("segment_id", "t", "regime") + STATES + TRUE_STATES + STATE_DOTS + PLAN
@@ -240,6 +242,10 @@ def fit_on_validation(val: OriginSet, settings: ForecastSettings
     truth_pos = val.truth[..., 0:3]
     spreads = {name: GaussianSpread.fit(fc, truth_pos)
                for name, fc in _kinematic(val.history, settings).items()}
+    if val.plan is not None:  # the plan-following baseline of the plan model's comparison
+        spreads[PLAN_FOLLOWING] = GaussianSpread.fit(
+            kinematic.plan_following(val.plan, settings.protocol.dt_s,
+                                     settings.protocol.horizons_s), truth_pos)
     rng = np.random.default_rng([settings.seed, 0x1AA])
     sub = rng.permutation(len(val))[:settings.imm_tune_origins]
     t0 = time.perf_counter()
@@ -298,6 +304,9 @@ def forecast_split(origins: OriginSet, models: dict[str, Predictor],
     t0 = time.perf_counter()
     for name, fc in _kinematic(origins.history, settings).items():
         forecasts[name] = spreads[name].apply(fc)
+    if origins.plan is not None and PLAN_FOLLOWING in spreads:
+        forecasts[PLAN_FOLLOWING] = spreads[PLAN_FOLLOWING].apply(
+            kinematic.plan_following(origins.plan, p.dt_s, p.horizons_s))
     seconds["kinematic"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     forecasts["imm"] = kalman.imm_forecast(origins.history, p.dt_s, p.horizons_s, imm_cfg)

@@ -150,6 +150,26 @@ def constant_velocity(history: np.ndarray, dt: float, horizons_s: tuple[float, .
     return Forecast(pos_mean=pos, vel_mean=vel)
 
 
+def plan_following(plan: np.ndarray, dt: float, horizons_s: tuple[float, ...]) -> Forecast:
+    """The naive forecast of a traffic service that knows the flight plan: the aircraft is
+    where its plan says at each horizon.
+
+    Args:
+        plan: (N, P, 7) flight plans (``data.schema.PLAN``: NED position ft, NED velocity ft/s,
+            heading rad) every ``dt`` s from the origin; past its end the last sample holds.
+        dt: sample spacing (s).
+        horizons_s: (H,) horizons (s).
+
+    Returns:
+        ``Forecast`` with pos_mean and vel_mean (N, H, 3); no variance.
+    """
+    plan = np.asarray(plan, dtype=np.float64)
+    if plan.ndim != 3 or plan.shape[-1] != 7:
+        raise ValueError(f"plan must be (N, P, 7), got {plan.shape}")
+    idx = np.minimum(np.round(_horizons(horizons_s) / dt).astype(int), plan.shape[1] - 1)
+    return Forecast(pos_mean=plan[:, idx, 0:3].copy(), vel_mean=plan[:, idx, 3:6].copy())
+
+
 def constant_acceleration(history: np.ndarray, dt: float, horizons_s: tuple[float, ...],
                           fit_window_s: float = 1.0) -> Forecast:
     """Constant-acceleration forecast from a quadratic fit of the last ``fit_window_s`` of

@@ -15,6 +15,7 @@ from uam_pinn import io
 from uam_pinn.evaluation import verdicts
 from uam_pinn.evaluation.forecasts import (
     KINEMATIC,
+    PLAN_FOLLOWING,
     RECAL,
     ForecastResult,
     best_naive,
@@ -28,6 +29,8 @@ from uam_pinn.reporting.forecast_tables import (
     wide_csv,
 )
 
+#: Models that see the flight plan (compared with plan following too).
+PLAN_MODELS = ("forecaster_plan",)
 #: Learned models whose claims need >= 3 training seeds; the default pipeline trains one.
 TRAINED = ("pinn", "physics_free", "standard_nn", "gmr", "forecaster", "forecaster_plan")
 
@@ -75,14 +78,23 @@ def _claims(res, hs: list[float], settings, n_seeds: int) -> list[dict]:
     table's horizons, with the verdict rules of ``evaluation.verdicts``."""
     rows = []
     # recalibrated rows share their model's means, hence its errors and claims
-    for model in [m for m in res.scores if m not in KINEMATIC and not m.endswith(RECAL)]:
+    for model in [m for m in res.scores if m not in KINEMATIC and not m.endswith(RECAL)
+                  and m != PLAN_FOLLOWING]:
         for h_s in TABLE_HORIZONS:
             if h_s not in hs:
                 continue
             h = hs.index(h_s)
             naive = best_naive(res, h)
+            others = ["constant_velocity", "imm"]
+            if model in PLAN_MODELS and PLAN_FOLLOWING in res.scores:
+                # a model that sees the plan must also beat following the plan
+                others.append(PLAN_FOLLOWING)
+                med = res.scores[PLAN_FOLLOWING].horizons[h].pos_err_median_ft
+                ref = res.scores[naive].horizons[h].pos_err_median_ft
+                if med is not None and (ref is None or med < ref):
+                    naive = PLAN_FOLLOWING
             vs_naive = interval_vs(res, model, naive, h, settings)
-            for other in ("constant_velocity", "imm"):
+            for other in others:
                 if other == model:
                     continue
                 vs = interval_vs(res, model, other, h, settings)

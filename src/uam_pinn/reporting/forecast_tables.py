@@ -12,14 +12,16 @@ from uam_pinn import io
 
 LABELS = {"constant_velocity": "constant velocity", "constant_acceleration":
           "constant acceleration", "constant_turn": "constant turn rate", "imm": "IMM Kalman",
-          "forecaster": "forecaster (ours: own frame, 0.1 s step, multi-step)",
+          "plan_following": "follows the flight plan (naive, knows the plan)",
+          "forecaster": "forecaster (ours: own frame, 0.1 s step, kinematic prior, multi-step)",
           "forecaster_recal": "forecaster, bands recalibrated on validation",
           "forecaster_plan": "forecaster + flight plan (ours)",
           "forecaster_plan_recal": "forecaster + flight plan, bands recalibrated",
           "pinn": "PINN ensemble (paper)", "physics_free": "physics-free ensemble",
           "standard_nn": "standard NN", "gmr": "GMR", "persistence": "persistence"}
 #: Baselines that are not learned (drawn dashed).
-NAIVE = ("constant_velocity", "constant_acceleration", "constant_turn", "imm", "persistence")
+NAIVE = ("constant_velocity", "constant_acceleration", "constant_turn", "imm", "plan_following",
+         "persistence")
 TABLE_HORIZONS = (1.0, 5.0, 10.0, 15.0)
 #: Row order of the tables (the JSON file's keys are sorted).
 ORDER = tuple(LABELS)

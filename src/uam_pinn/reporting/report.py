@@ -220,7 +220,9 @@ def _forecast(m: dict) -> list[str]:
         return ["The forecast stage has not run (reports/metrics/forecast.json is missing)."]
     chosen = summary.get("chosen_on_validation") or {}
     imm = chosen.get("imm") or {}
-    out = ["Forecasts issued every 0.5 s of each test / OOD segment from its measured history, "
+    step = ((summary.get("settings") or {}).get("protocol") or {}).get("origin_step_s")
+    every = f"every {step:g} s" if isinstance(step, (int, float)) else "at regular times"
+    out = [f"Forecasts issued {every} of each test / OOD segment from its measured history, "
            "scored against the noise-free truth (docs/design.md, evaluation protocol). Cells: "
            "median 3-D position error (ft) and its 95 % paired-bootstrap interval over "
            "segments; a diverged forecast (error > 10x constant velocity's, outside the flight "
@@ -230,7 +232,12 @@ def _forecast(m: dict) -> list[str]:
            f"split only: the kinematic baselines' Gaussian spreads per horizon and axis, the "
            f"IMM's noise densities (q_cv {fmt(imm.get('q_cv'))}, q_ca {fmt(imm.get('q_ca'))}, "
            f"q_ct {fmt(imm.get('q_ct'))}, grid of {imm.get('grid_points', 'n/a')} on "
-           f"{imm.get('tune_origins', 'n/a')} origins). Figure: "
+           f"{imm.get('tune_origins', 'n/a')} origins), and for the '<model>, bands "
+           "recalibrated' rows a variance factor per horizon and axis (the same forecasts, "
+           "95 % bands fitted to cover 95 % of the validation truths). The flight-plan model "
+           "also sees the plan of the forecast window (the reference the controller tracks); "
+           "every other model sees the measured history only. Training seeds and the "
+           "ablation: tables/extra_forecast_ablation.md. Figure: "
            "figures/extra_forecast_error_vs_horizon.png.", ""]
     for split in [x for x in fc.SPLIT_ORDER if x in summary["splits"]]:
         s = summary["splits"][split]
