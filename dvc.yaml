@@ -305,7 +305,10 @@ stages:
       - src/uam_pinn/data/filtering.py
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/training/options.py
-      - src/uam_pinn/evaluation
+      - src/uam_pinn/evaluation/onestep.py
+      - src/uam_pinn/evaluation/rollout.py
+      - src/uam_pinn/evaluation/suite.py
+      - src/uam_pinn/evaluation/uncertainty.py
       - src/uam_pinn/models/config.py
       - src/uam_pinn/models/ensemble.py
       - src/uam_pinn/models/gmr.py
