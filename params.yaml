@@ -134,7 +134,9 @@ forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1
 
 forecaster_plan:            # the plan model (stage train_forecaster_plan): the forecaster above, also
                             # fed the flight plan (ref_*: the reference the controller tracks)
-  lookahead_s: [0.0, 0.5, 1.0, 2.0]   # plan points each learned step sees, after its start
+  lookahead_s: [0.0, 0.1, 0.5, 1.0, 2.0]   # plan points each learned step sees, after its start
+  plan_prior: true          # learn the residual over the plan's own motion in each step (needs 0
+                            # and forecaster.step_s among lookahead_s)
 
 forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
   origin_step_s: 2.0        # a forecast origin every 2 s of each test / OOD segment (0.5 s: the two

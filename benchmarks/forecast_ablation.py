@@ -62,7 +62,11 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
          f"instead of {f.history_s:g} s",
          dataclasses.replace(base, feature=dataclasses.replace(f, history_s=f.history_step_s)), 1),
         ("+ flight plan", "the plan at " + ", ".join(f"{x:g}" for x in plan.feature.plan_lookahead_s)
-         + " s after each step", plan, seeds),
+         + " s after each step; prior: the plan's own motion over the step", plan, seeds),
+        ("+ flight plan, kinematic prior", "the plan as an input, but the kinematic prior "
+         "instead of the plan's motion",
+         dataclasses.replace(plan, feature=dataclasses.replace(plan.feature, plan_prior=False,
+                                                               kinematic_prior=True)), 1),
         ("+ grey-box forces", "network -> body forces, physics.eom integrates", None, 0),
         ("+ lambda x EoM", "the PINN loss on the forecaster", None, 0),
     ]
@@ -150,9 +154,10 @@ def main(argv: list[str] | None = None) -> int:
         rows.append({"name": name, "description": what, "seeds": list(range(n)),
                      "per_seed": per_seed, "source": "trained here" if n else "not built"})
     bar.close()
-    pinn = _paper_row(args.forecast_json, hs)
-    if pinn is not None:
-        rows.insert(0, pinn)
+    for i, (model, label, what) in enumerate(REFERENCE_ROWS):
+        row = _stage_row(args.forecast_json, hs, model, label, what)
+        if row is not None:
+            rows.insert(i, row)
     summary = {"horizons_s": list(proto.horizons_s), "rows": rows, "tiny": args.tiny,
                "provenance": {"commit": _commit(), "when": time.strftime("%Y-%m-%d"),
                               "test_md5": _md5(paths["test"])[:12],
@@ -163,18 +168,26 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _paper_row(path: Path, hs: list[str]) -> dict | None:
-    """The paper PINN's forecast-protocol scores from the forecast stage, if present."""
+#: Rows read from the forecast stage's results: (model key, row name, what it is).
+REFERENCE_ROWS = (
+    ("pinn", "paper PINN", "absolute state in, 5 ms step, single-step training (the forecast "
+     "stage's rollout of models/pinn)"),
+    ("plan_following", "follows the flight plan", "naive: the aircraft is where its plan says "
+     "(the forecast stage's baseline for the plan model)"),
+)
+
+
+def _stage_row(path: Path, hs: list[str], model: str, label: str, what: str) -> dict | None:
+    """One model's forecast-protocol scores from the forecast stage, if present."""
     if not path.is_file():
         return None
     summary = json.loads(path.read_text())
     try:
-        per_h = summary["splits"]["test"]["models"]["pinn"]["horizons"]
+        per_h = summary["splits"]["test"]["models"][model]["horizons"]
     except KeyError:
         return None
     h5 = per_h.get("5", {})
-    return {"name": "paper PINN", "description": "absolute state in, 5 ms step, single-step "
-            "training (the forecast stage's rollout of models/pinn)", "seeds": [0],
+    return {"name": label, "description": what, "seeds": [0],
             "source": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
             "per_seed": [{"median_ft": {h: per_h.get(h, {}).get("pos_err_median_ft") for h in hs},
                           "coverage_5s": h5.get("coverage"),

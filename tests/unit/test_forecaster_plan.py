@@ -292,3 +292,36 @@ def test_plan_following_reads_the_plan_at_each_horizon_and_holds_its_end() -> No
     assert fc.pos_var is None
     with pytest.raises(ValueError, match=r"\(N, P, 7\)"):
         plan_following(plan[0], DT, (1.0,))
+
+
+def test_zero_residual_with_the_plan_prior_follows_the_plan_exactly() -> None:
+    # Zero weights, zero increment mean: the plan model with the plan prior moves exactly as
+    # its plan does, so an aircraft on its plan stays on it (here a climbing turn).
+    feature = FeatureConfig(plan_lookahead_s=(0.0, 0.1, 1.0), plan_prior=True)
+    net = NetworkConfig(members=2, hidden=(8,))
+    head = build_head(feature, net)
+    with torch.no_grad():
+        for p in head.body.parameters():
+            p.zero_()
+        head.body.biases[-1][..., 12:] = -30.0
+    norm = FeatureNorm(torch.zeros(feature.n_features), torch.ones(feature.n_features),
+                       torch.zeros(12, dtype=torch.float64), torch.ones(12, dtype=torch.float64))
+    model = Forecaster(feature, net, head, norm)
+    t = np.arange(-200, 1201) * DT                       # 1 s of history, 6 s of plan
+    psi = 0.3 + 0.1 * t
+    x, y = 2000 + 800 * np.sin(psi), -3000 - 800 * np.cos(psi)   # 80 ft/s on an 800 ft circle
+    z = -400 - 5 * t
+    ref = np.stack([x, y, z, 80 * np.cos(psi), 80 * np.sin(psi), 0 * t - 5, psi], -1)
+    hist = np.zeros((201, 12))
+    hist[:, 0:3], hist[:, 11], hist[:, 3] = ref[:201, 0:3], psi[:201], 80.0
+    out = model.rollout(hist[None], [0.5, 3.0, 6.0], sample_aleatoric=False,
+                        flight_plan=ref[None, 200:])
+    for i, h in enumerate([0.5, 3.0, 6.0]):
+        k = 200 + round(h / DT)
+        np.testing.assert_allclose(out.mean[0, i, 0:3], ref[k, 0:3], atol=1e-6)
+        np.testing.assert_allclose(out.mean[0, i, 11], psi[k], atol=1e-9)
+
+
+def test_plan_prior_needs_zero_and_the_step_among_the_lookaheads() -> None:
+    with pytest.raises(ValueError, match="plan_prior needs 0 and step_s"):
+        FeatureConfig(plan_lookahead_s=(0.0, 0.5), plan_prior=True)

@@ -94,12 +94,20 @@ class FeatureConfig:
     #: The network predicts the increment's residual over ``kinematic_step`` (the step the
     #: current body velocity and rates would give) instead of the whole increment.
     kinematic_prior: bool = False
+    #: Plan models: the prior is instead the plan's own motion over the step (the aircraft
+    #: moves as its plan does); needs 0 and ``step_s`` among ``plan_lookahead_s``.
+    plan_prior: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan_lookahead_s", tuple(self.plan_lookahead_s))
-        if not isinstance(self.kinematic_prior, bool):
-            raise ValueError(f"FeatureConfig.kinematic_prior = {self.kinematic_prior!r}: must be "
-                             "true or false")
+        for name in ("kinematic_prior", "plan_prior"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"FeatureConfig.{name} = {getattr(self, name)!r}: must be true "
+                                 "or false")
+        if self.plan_prior and not (any(abs(v) < 1e-12 for v in self.plan_lookahead_s) and any(
+                abs(v - self.step_s) < 1e-9 for v in self.plan_lookahead_s)):
+            raise ValueError(f"FeatureConfig.plan_prior needs 0 and step_s ({self.step_s:g} s) "
+                             f"among plan_lookahead_s, got {list(self.plan_lookahead_s)}")
         for i, value in enumerate(self.plan_lookahead_s):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
                     and (value == 0 or _whole(value, self.dt_s))):
@@ -217,9 +225,28 @@ def kinematic_step(base: torch.Tensor, dt_s: float) -> torch.Tensor:
     return torch.cat([pos * dt_s, torch.zeros_like(base[..., 3:9]), rates * dt_s], -1)
 
 
-def prior_increment(base: torch.Tensor, config: FeatureConfig) -> torch.Tensor | float:
-    """The part of the local increment the network does not learn: ``kinematic_step`` over one
-    learned step with ``config.kinematic_prior``, else 0."""
+def plan_step(base: torch.Tensor, points: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
+    """Local-frame increment (..., 12) the plan makes over one step: the planned position at
+    +step_s minus that at +0 (plan points (..., L, 7) of ``plan_features``), rotated by
+    -psi(base) horizontally, and the planned heading change; the other states unchanged."""
+    look = config.plan_lookahead_s
+    i0 = next(i for i, v in enumerate(look) if abs(v) < 1e-12)
+    i1 = next(i for i, v in enumerate(look) if abs(v - config.step_s) < 1e-9)
+    d = points[..., i1, :] - points[..., i0, :]
+    psi = base[..., 11]
+    c, s = torch.cos(psi), torch.sin(psi)
+    zeros = torch.zeros_like(base[..., 3:11])
+    return torch.cat([torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1],
+                                   d[..., 2]], -1), zeros, d[..., 6:7]], -1)
+
+
+def prior_increment(base: torch.Tensor, config: FeatureConfig,
+                    points: torch.Tensor | None = None) -> torch.Tensor | float:
+    """The part of the local increment the network does not learn: with ``config.plan_prior``
+    the plan's motion over the step (``plan_step`` of ``points``), else with
+    ``config.kinematic_prior`` ``kinematic_step`` over one learned step, else 0."""
+    if config.plan_prior:
+        return plan_step(base, points, config)
     return kinematic_step(base, config.step_s) if config.kinematic_prior else 0.0
 
 
@@ -383,7 +410,7 @@ class Forecaster:
         nrm = self._norm64
         x = (step_inputs(buffer, points) - nrm.feat_mean) / nrm.feat_std
         mean, var = self._inference_head()(x)
-        prior = prior_increment(buffer[..., -1, :], self.feature)
+        prior = prior_increment(buffer[..., -1, :], self.feature, points)
         return mean * nrm.inc_std + nrm.inc_mean + prior, var * nrm.inc_std ** 2
 
     def _check_points(self, points: torch.Tensor | None) -> None:

@@ -414,7 +414,9 @@ class ForecasterPlanParams(_Section):
     (whole numbers of ``base.dt_s``, checked by the library config)."""
 
     lookahead_s: Annotated[list[Annotated[float, Field(ge=0.0, le=30.0)]],
-                           Field(min_length=1, max_length=16)] = [0.0, 0.5, 1.0, 2.0]
+                           Field(min_length=1, max_length=16)] = [0.0, 0.1, 0.5, 1.0, 2.0]
+    #: The prior is the plan's motion over each step (needs 0 and forecaster.step_s above).
+    plan_prior: bool = True
 
 
 class SeparationParams(_Section):

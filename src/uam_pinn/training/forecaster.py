@@ -184,8 +184,8 @@ def fit_norm(seq: Sequences, feature: FeatureConfig = FeatureConfig()) -> Featur
     kinematic prior, when the feature config has it)."""
     buf = seq.buffer.double()
     inc = local_increment(buf[:, -1, :], seq.truth[:, 0, :].double())
-    inc = inc - prior_increment(buf[:, -1, :], feature)
     points = None if seq.plan is None else seq.plan[:, 0].double()
+    inc = inc - prior_increment(buf[:, -1, :], feature, points)
     return FeatureNorm.fit(step_inputs(buf, points).numpy(), inc.numpy())
 
 
@@ -209,7 +209,7 @@ def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tens
         points = None if plan is None else plan[:, k].unsqueeze(0).expand(m, -1, -1, -1)
         x = (step_inputs(buf, points) - norm.feat_mean) / norm.feat_std
         mean, var = head(x)
-        prior = prior_increment(base, feature)
+        prior = prior_increment(base, feature, points)
         target = (local_increment(base, truth[:, k, :].unsqueeze(0)) - prior - norm.inc_mean
                   ) / norm.inc_std
         err2 = (mean - target) ** 2
