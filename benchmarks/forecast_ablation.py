@@ -34,7 +34,6 @@ from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation.forecast_metrics import score
 from uam_pinn.evaluation.protocol import ProtocolConfig, horizon_steps
 from uam_pinn.models import kinematic
-from uam_pinn.models.forecaster import FeatureConfig
 from uam_pinn.pipeline.forecaster_config import forecaster_config
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.reporting.ablation import markdown

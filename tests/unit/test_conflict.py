@@ -218,8 +218,8 @@ def test_cli_with_a_forecaster_folder(tmp_path, capsys, side_ft, expect_high) ->
 def test_plan_model_gets_each_aircrafts_plan_and_refuses_without_one() -> None:
     """forecast_forecasters hands the plan model one plan per history (pair-major, as the
     histories): the forecast equals the model's own rollout with that plan; no plan: refused."""
-    from test_forecaster_plan import plan_forecaster, plan_of
     from test_forecaster import turning_history
+    from test_forecaster_plan import plan_forecaster, plan_of
 
     from uam_pinn.conflict import evaluate as cf
 

@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uam_pinn.sim.encounters import EncounterConfig, EncounterSet, outcomes, simulate_encounters
+from uam_pinn.sim.encounters import (
+    EncounterConfig,
+    EncounterSet,
+    outcomes,
+    simulate_encounters,
+)
 
 
 def test_outcomes_by_hand() -> None:
