@@ -12,11 +12,13 @@ right after its ``dvc repro``; the others are independent copies with the same c
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
 import random
 import re
+import shlex
 import signal
 import subprocess
 import time
@@ -468,21 +470,31 @@ def _lock_matches_workspace(root: Path, stage: str, entry: dict[str, Any]) -> li
     return problems
 
 
-def _stage_of(proc: psutil.Process, stages: list[str]) -> str | None:
-    """The stage whose script a descendant of ``proc`` runs, if any."""
+def _stage_of(proc: psutil.Process, stages: list[str], root: Path) -> str | None:
+    """The stage whose command a descendant of ``proc`` runs, if any: its argv after the
+    interpreter equals the stage's ``cmd`` in dvc.yaml (two stages may share a script, e.g.
+    train_forecaster and train_forecaster_plan, told apart by their options)."""
+    argv = _stage_argv(root)
     try:
         children = proc.children(recursive=True)
     except psutil.NoSuchProcess:
         return None
     for child in children:
         try:
-            cmd = " ".join(child.cmdline())
+            cmd = child.cmdline()
         except (psutil.NoSuchProcess, psutil.ZombieProcess, psutil.AccessDenied):
             continue
         for s in stages:
-            if f"stages/{s}.py" in cmd:
+            if cmd[1:] == argv[s]:
                 return s
     return None
+
+
+@functools.lru_cache(maxsize=8)
+def _stage_argv(root: Path) -> dict[str, list[str]]:
+    """Each stage's command without its interpreter, as dvc.yaml gives it."""
+    stages = yaml.safe_load((root / "dvc.yaml").read_text())["stages"]
+    return {name: shlex.split(st["cmd"])[1:] for name, st in stages.items()}
 
 
 def _group_alive(pgid: int) -> list[str]:
@@ -514,14 +526,14 @@ def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[s
         if proc.poll() is not None:
             ran = None if started is None else time.monotonic() - started
             return {"exited": proc.returncode, "seen": seen, "target": target, "ran_s": ran}
-        running = _stage_of(dvc, stages)
+        running = _stage_of(dvc, stages, root)
         if running and (not seen or seen[-1] != running):
             seen.append(running)
         if target is None and running in targets:
             target, started = running, time.monotonic()
             deadline = started + rng.uniform(0.0, 0.8) * budget_s.get(running, 1.0)
         if deadline is not None and time.monotonic() >= deadline:
-            at = _stage_of(dvc, stages)  # what really runs at the kill moment
+            at = _stage_of(dvc, stages, root)  # what really runs at the kill moment
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=30)
             return {"target": target, "killed": at, "after_s": time.monotonic() - started,

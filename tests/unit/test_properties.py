@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
@@ -520,15 +520,22 @@ def test_angular_acceleration_is_affine_in_the_moment(m1, case, body: RigidBody)
 @HYP
 @given(st.floats(1.0, 1e4), st.lists(st.floats(-1.0, 1.0), min_size=9, max_size=9),
        st.lists(st.floats(10.0, 1e6), min_size=3, max_size=3))
+@example(1.0, [6.103515625e-05, 1.0, 0.0, 1.0, 0.0, 0.0, 0.5, 0.0, 1.0], [204823.0, 10.0, 10.0])
 def test_any_positive_definite_inertia_is_accepted_and_inverted(mass, entries, scales) -> None:
-    """I = Q diag(l) Q^T with random orthogonal Q: accepted, and inertia_inv is its inverse."""
+    """I = Q diag(l) Q^T with random orthogonal Q: accepted, and inertia_inv is its inverse,
+    Q diag(1/l) Q^T, to the accuracy the conditioning allows (relative error <= 100 x cond x
+    eps; the residual inertia_inv @ I - 1 can reach cond^2 x eps, so it is no test of an
+    ill-conditioned inverse: hypothesis found cond 2e4 giving 7e-9)."""
     a = np.array(entries).reshape(3, 3)
     assume(abs(np.linalg.det(a)) > 1e-3)
     q, _ = np.linalg.qr(a)
     inertia = q @ np.diag(scales) @ q.T
     inertia = (inertia + inertia.T) / 2
     body = RigidBody(mass, tuple(map(tuple, inertia)))
-    np.testing.assert_allclose(np.array(body.inertia_inv) @ inertia, np.eye(3), atol=1e-9)
+    exact = q @ np.diag(1.0 / np.array(scales)) @ q.T
+    cond = max(scales) / min(scales)
+    np.testing.assert_allclose(np.array(body.inertia_inv), exact, rtol=0,
+                               atol=100 * cond * np.finfo(float).eps * np.abs(exact).max())
     # a torque-free spin about a principal axis is steady (eigenvectors of I)
     for k in range(3):
         s = np.zeros(12)
