@@ -268,10 +268,9 @@ def test_kinematic_step_matches_hand_computed_cases() -> None:
     np.testing.assert_allclose(k[1], want, atol=1e-12)
 
 
-def test_zero_residual_with_the_prior_flies_a_straight_line_exactly() -> None:
-    # Zero weights and zero increment mean: the forecast is the kinematic prior alone, which
-    # is exact for steady straight flight at any heading and climb angle.
-    feature = FeatureConfig(kinematic_prior=True)
+def zero_residual_model(feature: FeatureConfig) -> Forecaster:
+    """Zero weights, zero increment mean, unit increment std, ~1e-6 variance: every step is
+    the feature config's prior alone (or no motion without one)."""
     net = NetworkConfig(members=2, hidden=(8,))
     head = build_head(feature, net)
     with torch.no_grad():
@@ -280,7 +279,15 @@ def test_zero_residual_with_the_prior_flies_a_straight_line_exactly() -> None:
         head.body.biases[-1][..., 12:] = -30.0
     norm = FeatureNorm(torch.zeros(feature.n_features), torch.ones(feature.n_features),
                        torch.zeros(12, dtype=torch.float64), torch.ones(12, dtype=torch.float64))
-    model = Forecaster(feature, net, head, norm)
+    return Forecaster(feature, net, head, norm)
+
+
+def test_zero_residual_with_the_prior_flies_a_straight_line_exactly() -> None:
+    # Zero weights and zero increment mean: the forecast is the kinematic prior alone, which
+    # is exact for steady straight flight at any heading and climb angle.
+    feature = FeatureConfig(kinematic_prior=True)
+    model = zero_residual_model(feature)
+    net, head, norm = model.net, model.head, model.norm
     t = np.arange(201) * DT
     theta, psi, u = 0.05, 0.8, 90.0
     vel = u * np.array([math.cos(theta) * math.cos(psi), math.cos(theta) * math.sin(psi),

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from test_forecaster import transform, turning_history
+from test_forecaster import transform, turning_history, zero_residual_model
 
 from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
 from uam_pinn.models import forecaster as fc
@@ -297,16 +297,7 @@ def test_plan_following_reads_the_plan_at_each_horizon_and_holds_its_end() -> No
 def test_zero_residual_with_the_plan_prior_follows_the_plan_exactly() -> None:
     # Zero weights, zero increment mean: the plan model with the plan prior moves exactly as
     # its plan does, so an aircraft on its plan stays on it (here a climbing turn).
-    feature = FeatureConfig(plan_lookahead_s=(0.0, 0.1, 1.0), plan_prior=True)
-    net = NetworkConfig(members=2, hidden=(8,))
-    head = build_head(feature, net)
-    with torch.no_grad():
-        for p in head.body.parameters():
-            p.zero_()
-        head.body.biases[-1][..., 12:] = -30.0
-    norm = FeatureNorm(torch.zeros(feature.n_features), torch.ones(feature.n_features),
-                       torch.zeros(12, dtype=torch.float64), torch.ones(12, dtype=torch.float64))
-    model = Forecaster(feature, net, head, norm)
+    model = zero_residual_model(FeatureConfig(plan_lookahead_s=(0.0, 0.1, 1.0), plan_prior=True))
     t = np.arange(-200, 1201) * DT                       # 1 s of history, 6 s of plan
     psi = 0.3 + 0.1 * t
     x, y = 2000 + 800 * np.sin(psi), -3000 - 800 * np.cos(psi)   # 80 ft/s on an 800 ft circle
