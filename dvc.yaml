@@ -1,33 +1,69 @@
-plots:
+plots:  # `dvc plots show` / `dvc plots diff`: one line per model (wide files), log axes where values span decades
   - pinn_loss:
+      template: log_y
       x: epoch
       y:
         reports/plots/pinn_loss.csv: [data_mean, trans_mean, rot_mean, total_mean]
-      title: PINN ensemble loss terms (member mean) per epoch
+      title: PINN ensemble loss terms per epoch (member mean)
+      x_label: epoch
+      y_label: loss (normalised units)
   - data_loss_pinn_vs_physics_free:
       x: epoch
       y:
         reports/plots/pinn_loss.csv: data_mean
         reports/plots/physics_free_loss.csv: data_mean
-      title: Data (NLL) loss, PINN vs physics-free ensemble (member mean)
+        reports/plots/standard_nn_loss.csv: data_mean
+      title: Data loss per epoch, PINN vs physics-free ensemble (Gaussian NLL) and standard NN (MSE)
+      x_label: epoch
+      y_label: data loss (member mean)
+  - forecaster_loss:  # one file per plot: DVC cannot tell lines apart in 2 files x 2 columns
+      x: epoch
+      y:
+        reports/plots/forecaster_loss.csv: [train_nll, val_nll]
+      title: Forecaster (no plan) multi-step NLL per epoch
+      x_label: epoch
+      y_label: NLL per step
+  - forecaster_plan_loss:
+      x: epoch
+      y:
+        reports/plots/forecaster_plan_loss.csv: [train_nll, val_nll]
+      title: Forecaster with the flight plan, multi-step NLL per epoch
+      x_label: epoch
+      y_label: NLL per step
   - calibration:
-      template: simple
+      template: models
       x: nominal
       y:
-        reports/plots/calibration.csv: observed
-      title: Calibration of one-step predictions (test, combined variance)
-  - forecast_error_vs_horizon:
-      x: horizon_s
-      y:
-        reports/plots/forecast_error_vs_horizon.csv: [constant_velocity, constant_acceleration,
-          constant_turn, imm, forecaster, pinn, physics_free, standard_nn, gmr, persistence]
-      title: Forecast protocol, test split - median 3-D position error vs the truth (ft) by horizon (s)
+        reports/plots/calibration.csv: [pinn, physics_free, gmr]
+      title: One-step calibration, test split, combined variance (0 = calibrated)
+      x_label: nominal coverage of the central interval
+      y_label: observed - nominal coverage
   - error_vs_horizon:
-      template: simple
+      template: models_log_xy
       x: horizon_s
       y:
-        reports/plots/error_vs_horizon.csv: median_position_error_ft
-      title: Median rollout position error (ft) vs horizon (s), test split
+        reports/plots/error_vs_horizon.csv: [pinn, physics_free, standard_nn, gmr, persistence, constant_velocity]
+      title: Paper models' rollouts, test split - median position error (log axes)
+      x_label: horizon (s)
+      y_label: median position error (ft)
+  - forecast_error_vs_horizon:
+      template: models_log_xy
+      x: horizon_s
+      y:
+        reports/plots/forecast_error_vs_horizon.csv: [constant_velocity, constant_acceleration, constant_turn, imm, plan_following, forecaster, forecaster_recal, forecaster_plan, forecaster_plan_recal, pinn, physics_free, standard_nn, gmr, persistence]
+      title: Forecast protocol, test split - median 3-D position error vs the truth (log axes)
+      x_label: horizon (s)
+      y_label: median 3-D position error (ft)
+  - forecast_error_vs_horizon_ood:
+      template: models_log_xy
+      x: horizon_s
+      y:
+        reports/plots/forecast_error_vs_horizon_ood.csv: [constant_velocity, constant_acceleration, constant_turn, imm, plan_following, forecaster, forecaster_recal, forecaster_plan, forecaster_plan_recal, pinn, physics_free, standard_nn, gmr, persistence]
+      title: Forecast protocol, OOD split - median 3-D position error vs the truth (log axes)
+      x_label: horizon (s)
+      y_label: median 3-D position error (ft)
+  # the paper's figures and ours, as images: `dvc plots diff` shows them side by side
+  - reports/figures
 
 stages:
   simulate:
@@ -47,6 +83,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
     params:  # what changes the bytes: never workers, executor, Ray or chunking settings
       - base
       - simulate.n_segments
@@ -80,8 +117,10 @@ stages:
           cache: false
       - reports/figures/extra_turbulence_response.png:
           cache: false
-    metrics:
       - reports/metrics/simulate.json:
+          cache: false
+    metrics:
+      - reports/headline/simulate.json:
           cache: false
   preprocess:
     cmd: python stages/preprocess.py --params params.yaml --raw-dir data/raw --out-dir data/processed --reports-dir reports
@@ -95,6 +134,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - data/raw/segments.parquet
       - data/raw/ood.parquet
     params:
@@ -119,8 +159,10 @@ stages:
           cache: false
       - reports/tables/extra_filter_k_sweep.csv:
           cache: false
-    metrics:
       - reports/metrics/preprocess.json:
+          cache: false
+    metrics:
+      - reports/headline/preprocess.json:
           cache: false
   train_pinn:
     cmd: python stages/train_pinn.py --params params.yaml --data-dir data/processed --out-dir models/pinn --reports-dir reports
@@ -149,6 +191,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
     params:
@@ -163,14 +206,16 @@ stages:
       - models/pinn
       - reports/figures/fig08_pinn_loss.png:
           cache: false
-    metrics:
       - reports/metrics/train_pinn.json:
+          cache: false
+    metrics:
+      - reports/headline/train_pinn.json:
           cache: false
     plots:
       - reports/plots/pinn_loss.csv:
           cache: false
-  train_baselines:
-    cmd: python stages/train_baselines.py --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
+  train_gmr:
+    cmd: python stages/train_baselines.py --model gmr --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
     deps:
       - stages/train_baselines.py
       - src/uam_pinn/data/filtering.py
@@ -198,27 +243,161 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
+      - data/processed/train.parquet
+      - data/processed/scaler.json
+    params:
+      - base
+      - model.horizon_steps
+      - model.target
+      - physics.residual_scale
+      - train.stride
+      - train.n_segments
+      - baselines.gmr
+    outs:
+      - models/baselines/gmr
+      - reports/metrics/train_gmr.json:
+          cache: false
+    metrics:
+      - reports/headline/train_gmr.json:
+          cache: false
+  train_standard_nn:
+    cmd: python stages/train_baselines.py --model standard_nn --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
+    deps:
+      - stages/train_baselines.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/training/ensemble.py
+      - src/uam_pinn/training/loop.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/gmr.py
+      - src/uam_pinn/models/naive.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/predictor.py
+      - src/uam_pinn/models/store.py
+      - src/uam_pinn/physics
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
     params:
       - base
       - model
-      - physics
+      - physics.residual_scale
+      - physics.derivative
+      - train
+    outs:
+      - models/baselines/standard_nn
+      - reports/metrics/train_standard_nn.json:
+          cache: false
+    plots:
+      - reports/plots/standard_nn_loss.csv:
+          cache: false
+    metrics:
+      - reports/headline/train_standard_nn.json:
+          cache: false
+  train_physics_free:
+    cmd: python stages/train_baselines.py --model physics_free --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
+    deps:
+      - stages/train_baselines.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/training/ensemble.py
+      - src/uam_pinn/training/loop.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/gmr.py
+      - src/uam_pinn/models/naive.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/predictor.py
+      - src/uam_pinn/models/store.py
+      - src/uam_pinn/physics
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
+      - data/processed/train.parquet
+      - data/processed/scaler.json
+    params:
+      - base
+      - model
+      - physics.residual_scale
+      - physics.derivative
       - ensemble.members
       - ensemble.shards
       - ensemble.bootstrap
       - train
-      - baselines
     outs:
-      - models/baselines
-    metrics:
-      - reports/metrics/train_baselines.json:
+      - models/baselines/physics_free
+      - reports/metrics/train_physics_free.json:
           cache: false
     plots:
       - reports/plots/physics_free_loss.csv:
           cache: false
-      - reports/plots/standard_nn_loss.csv:
+    metrics:
+      - reports/headline/train_physics_free.json:
           cache: false
+  train_naive:
+    cmd: python stages/train_baselines.py --model naive --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
+    deps:
+      - stages/train_baselines.py
+      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/training/ensemble.py
+      - src/uam_pinn/training/loop.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/naive.py
+      - src/uam_pinn/models/gmr.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/predictor.py
+      - src/uam_pinn/models/store.py
+      - src/uam_pinn/physics
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/pipeline/train_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
+      - data/processed/train.parquet
+      - data/processed/scaler.json
+    params:
+      - base.dt_s
+      - model.horizon_steps
+    outs:
+      - models/baselines/persistence
+      - models/baselines/constant_velocity
   train_forecaster:
     cmd: python stages/train_forecaster.py --params params.yaml --data-dir data/processed --out-dir models/forecaster --reports-dir reports
     deps:
@@ -243,6 +422,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
       - data/processed/train.parquet
@@ -252,8 +432,10 @@ stages:
       - forecaster
     outs:
       - models/forecaster
-    metrics:
       - reports/metrics/train_forecaster.json:
+          cache: false
+    metrics:
+      - reports/headline/train_forecaster.json:
           cache: false
     plots:
       - reports/plots/forecaster_loss.csv:
@@ -282,6 +464,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
       - data/processed/train.parquet
@@ -292,8 +475,10 @@ stages:
       - forecaster_plan
     outs:
       - models/forecaster_plan
-    metrics:
       - reports/metrics/train_forecaster_plan.json:
+          cache: false
+    metrics:
+      - reports/headline/train_forecaster_plan.json:
           cache: false
     plots:
       - reports/plots/forecaster_plan_loss.csv:
@@ -331,11 +516,16 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - data/processed/test.parquet
       - data/processed/ood.parquet
       - data/processed/scaler.json
       - models/pinn
-      - models/baselines
+      - models/baselines/gmr
+      - models/baselines/standard_nn
+      - models/baselines/physics_free
+      - models/baselines/persistence
+      - models/baselines/constant_velocity
     params:
       - base
       - evaluate
@@ -390,8 +580,10 @@ stages:
           cache: false
       - reports/figures/extra_error_vs_horizon.png:
           cache: false
-    metrics:
       - reports/metrics/evaluate.json:
+          cache: false
+    metrics:
+      - reports/headline/evaluate.json:
           cache: false
     plots:
       - reports/plots/calibration.csv:
@@ -420,13 +612,18 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/val.parquet
       - data/processed/test.parquet
       - data/processed/ood.parquet
       - data/processed/scaler.json
       - models/pinn
-      - models/baselines
+      - models/baselines/gmr
+      - models/baselines/standard_nn
+      - models/baselines/physics_free
+      - models/baselines/persistence
+      - models/baselines/constant_velocity
       - models/forecaster
       - models/forecaster_plan
     params:
@@ -439,8 +636,10 @@ stages:
           cache: false
       - reports/figures/extra_forecast_error_vs_horizon.png:
           cache: false
-    metrics:
       - reports/metrics/forecast.json:
+          cache: false
+    metrics:
+      - reports/headline/forecast.json:
           cache: false
     plots:
       - reports/plots/forecast_error_vs_horizon.csv:
@@ -460,6 +659,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/io.py
       - src/uam_pinn/errors.py
     params:
@@ -481,8 +681,10 @@ stages:
       - encounters.separation
     outs:
       - data/encounters
-    metrics:
       - reports/metrics/encounters.json:
+          cache: false
+    metrics:
+      - reports/headline/encounters.json:
           cache: false
   conflict:
     cmd: python stages/conflict.py --params params.yaml --encounters-dir data/encounters --models-dir models --out-dir reports
@@ -503,6 +705,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/io.py
       - src/uam_pinn/errors.py
     params:
@@ -518,8 +721,10 @@ stages:
           cache: false
       - reports/figures/extra_conflict_reliability.png:
           cache: false
-    metrics:
       - reports/metrics/conflict.json:
+          cache: false
+    metrics:
+      - reports/headline/conflict.json:
           cache: false
   register:
     cmd: python stages/register.py --params params.yaml --data-dir data/processed --model-dir models/pinn --evaluation reports/metrics/evaluate.json --forecaster-dir models/forecaster --forecast reports/metrics/forecast.json --out reports/metrics/register.json
@@ -540,6 +745,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - models/pinn
       - models/forecaster
       - reports/metrics/evaluate.json
@@ -547,8 +753,11 @@ stages:
       - data/processed/test.parquet
     params:
       - base
-    metrics:
+    outs:
       - reports/metrics/register.json:
+          cache: false
+    metrics:
+      - reports/headline/register.json:
           cache: false
   report:
     cmd: python stages/report.py --reports-dir reports
@@ -561,19 +770,26 @@ stages:
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - reports/metrics/simulate.json
       - reports/metrics/preprocess.json
       - reports/metrics/train_pinn.json
-      - reports/metrics/train_baselines.json
+      - reports/metrics/train_gmr.json
+      - reports/metrics/train_standard_nn.json
+      - reports/metrics/train_physics_free.json
       - reports/metrics/evaluate.json
       - reports/metrics/forecast.json
       - reports/metrics/conflict.json
       - reports/metrics/encounters.json
+      - reports/metrics/register.json
       - reports/tables/table1.json
     outs:
       - reports/REPORT.md:
           cache: false
       - reports/tables/table2.md:
+          cache: false
+    metrics:
+      - reports/headline/report.json:
           cache: false
   sync_tracking:
     # Always runs, last: logs a run (tagged restored) for each stage of dvc.lock that the
@@ -591,6 +807,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/pipeline/tracking/restore.py
       - src/uam_pinn/serving/registry.py
       - src/uam_pinn/serving/forecasts.py

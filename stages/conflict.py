@@ -27,7 +27,7 @@ from uam_pinn import io
 from uam_pinn.conflict import evaluate as cf
 from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import conflict as report
@@ -121,20 +121,11 @@ def main(argv: list[str] | None = None) -> int:
                                 "separation": [list(s) for s in settings.separation]}}
         report.write_outputs(summary, args.out_dir)
         io.write_json(args.out_dir / "metrics" / "conflict.json", summary)
-        run.log_metrics(headline(summary))
+        headline.write_headline(args.out_dir, "conflict", summary, run)
+        run.log_artifact(args.out_dir / "metrics" / "conflict.json", "metrics")
         for sub in ("tables/conflict.md", "figures/extra_conflict_reliability.png"):
             run.log_artifact(args.out_dir / sub)
     return 0
-
-
-def headline(summary: dict) -> dict[str, float]:
-    out = {}
-    for name, levels in summary["models"].items():
-        for lv, s in levels.items():
-            for key in ("brier", "log_score", "roc_auc", "max_reliability_gap"):
-                if s.get(key) is not None:
-                    out[f"{name}/{lv}/{key}"] = float(s[key])
-    return out
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from uam_pinn import io
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.sim.encounters import EncounterConfig, simulate_encounters
@@ -69,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
                                  **{f"los_rate_{lv}": float(pairs[f"los_{lv}"].mean())
                                     for lv in es.level_names}}
         io.write_json(args.metrics, metrics)
-        run.log_metrics(tracking.flatten_metrics(metrics))
+        # --metrics is reports/metrics/encounters.json: its headline goes to reports/headline
+        headline.write_headline(args.metrics.parents[1], "encounters", metrics, run)
+        run.log_artifact(args.metrics, "metrics")
     return 0
 
 

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from uam_pinn.evaluation import suite as evaluation
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import evaluation as eval_outputs
@@ -38,10 +38,13 @@ def main(argv: list[str] | None = None) -> int:
     with tracking.stage_run("evaluate", {"base": params.base, "evaluate": e},
                             required=params.tracking.required) as run:
         result = evaluation.run(models, args.data_dir, cfg)
+        for split in evaluation.SPLITS:
+            run.log_dataset(args.data_dir / f"{split}.parquet", "evaluation")
         eval_outputs.write_outputs(result, models, cfg, args.out_dir)
         results = result.metrics
         evaluation.save_metrics(results, args.out_dir / "metrics" / "evaluate.json")
-        run.log_metrics(tracking.flatten_metrics(results))
+        headline.write_headline(args.out_dir, "evaluate", results, run)
+        run.log_artifact(args.out_dir / "metrics" / "evaluate.json", "metrics")
         for sub in ("figures", "tables"):
             run.log_artifact(args.out_dir / sub)
     return 0

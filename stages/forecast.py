@@ -29,7 +29,7 @@ from uam_pinn.evaluation import suite
 from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.kalman import ImmConfig
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import forecast as fc_report
@@ -74,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
                                  .to_pandas())
     with tracking.stage_run("forecast", {"base": params.base, "forecast": f},
                             required=params.tracking.required) as run:
+        for split, context in (("train", "training"), ("val", "validation"),
+                               ("test", "evaluation"), ("ood", "evaluation")):
+            run.log_dataset(args.data_dir / f"{split}.parquet", context)
         t0 = time.perf_counter()
         origins = {split: fcs.origin_set(df, settings.protocol, n_plan)
                    for split, df in frames.items()}
@@ -93,27 +96,12 @@ def main(argv: list[str] | None = None) -> int:
         summary["settings"] = fc_report._json_safe(dataclasses.asdict(settings))
         fc_report.write_outputs(summary, args.out_dir)
         io.write_json(args.out_dir / "metrics" / "forecast.json", summary)
-        run.log_metrics(headline(summary))
+        headline.write_headline(args.out_dir, "forecast", summary, run)
+        run.log_artifact(args.out_dir / "metrics" / "forecast.json", "metrics")
         for sub in ("tables/forecast.md", "tables/forecast_ood.md",
                     "figures/extra_forecast_error_vs_horizon.png"):
             run.log_artifact(args.out_dir / sub)
     return 0
-
-
-def headline(summary: dict) -> dict[str, float]:
-    """A few numbers per split and model: median error at 1/5/10/15 s, diverged count."""
-    out = {}
-    for split, s in summary["splits"].items():
-        for name, m in s["models"].items():
-            for h in ("1", "5", "10", "15"):
-                d = m["horizons"].get(h)
-                if d is None:
-                    continue
-                if d.get("pos_err_median_ft") is not None:
-                    out[f"{split}/{name}/median_error_ft_{h}s"] = d["pos_err_median_ft"]
-                out[f"{split}/{name}/diverged_{h}s"] = float(d.get("n_diverged") or 0)
-    out["wall_time_s"] = summary["wall_time_s"]
-    return out
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from uam_pinn.data import preprocess as pre
 from uam_pinn.data.filtering import DerivativeMethod
 from uam_pinn.data.schema import SEGMENT_COLUMNS
 from uam_pinn.data.validate import open_segments
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 
@@ -50,6 +50,10 @@ def main(argv: list[str] | None = None) -> int:
                                    train_fraction=pp.train_fraction,
                                    validation_fraction=pp.validation_fraction, seed=seed, dt=dt)
         stats, split, labels, rows = res.stats, res.split, res.labels, res.rows
+        for path in raw.values():
+            run.log_dataset(path, "input")
+        for name in ("train", "val", "test", "ood"):
+            run.log_dataset(args.out_dir / f"{name}.parquet", "output")
         filt = pre.filter_table(stats["segments"])
         split_table = pd.crosstab([labels["regime"], labels["turbulence"]], split).reset_index()
         dropped = {name: len(s.dropped) for name, s in stats.items()}
@@ -86,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
                 if pd.notna(row[col]):
                     metrics[f"{col}.{sig}"] = float(row[col])
         io.write_json(reports / "metrics" / "preprocess.json", metrics)
-        run.log_metrics(metrics)
+        headline.write_headline(reports, "preprocess", metrics, run)
+        run.log_artifact(reports / "metrics" / "preprocess.json", "metrics")
         for name in ("preprocess_filter.md", "preprocess_filter.csv", "split.md",
                      "extra_filter_k_sweep.md"):
             run.log_artifact(reports / "tables" / name)

@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import report
 
@@ -24,7 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     with tracking.stage_run("report", {"reports_dir": str(args.reports_dir)}) as run:
         path = report.write_report(args.reports_dir)
-        run.log_metrics(report.verdict_counts(report.load_metrics(args.reports_dir)))
+        counts = report.verdict_counts(report.load_metrics(args.reports_dir))
+        headline.write_headline(args.reports_dir, "report", counts, run)
         run.log_artifact(path)
         run.log_artifact(args.reports_dir / "tables" / "table2.md")
     print(f"wrote {path}")

@@ -15,8 +15,8 @@ import pandas as pd
 
 from uam_pinn import io
 from uam_pinn.data.schema import OOD_TURBULENCE_LEVEL, TURBULENCE_LEVELS
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline import sim_config as configs
-from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import plots
@@ -120,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         fig_path = reports / "figures" / "fig02_profiles.png"
         io.save_figure(fig, fig_path)
         io.write_json(reports / "metrics" / "simulate.json", metrics)
-        run.log_metrics(metrics)
+        headline.write_headline(reports, "simulate", metrics, run)
+        run.log_artifact(reports / "metrics" / "simulate.json", "metrics")
         run.log_artifact(fig_path)
         run.log_artifact(resp_fig)
         run.log_artifact(reports / "tables" / "extra_turbulence_response.md")

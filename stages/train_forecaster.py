@@ -22,7 +22,7 @@ import pandas as pd
 from uam_pinn import io
 from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
 from uam_pinn.models.forecaster import save_forecaster
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.forecaster_config import forecaster_config
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
                             required=params.tracking.required) as run:
         train = _read(args.data_dir / "train.parquet", args.plan)
         val = _read(args.data_dir / "val.parquet", args.plan)
+        run.log_dataset(args.data_dir / "train.parquet", "training")
+        run.log_dataset(args.data_dir / "val.parquet", "validation")
         forecaster, info = train_forecaster(
             train, val, config,
             on_epoch=lambda row: run.log_metrics({k: v for k, v in row.items() if k != "epoch"},
@@ -77,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                    "sequences_per_s": info["sequences_per_s"], "train_s": info["train_s"],
                    "threads": info["threads"]}
         io.write_json(args.reports_dir / "metrics" / f"{stage}.json", metrics)
-        run.log_metrics(metrics)
+        headline.write_headline(args.reports_dir, stage, metrics, run)
         run.log_artifact(args.out_dir)
     return 0
 

@@ -18,7 +18,7 @@ import pandas as pd
 
 from uam_pinn import io
 from uam_pinn.models import store
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline import train_config as configs
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
@@ -42,7 +42,9 @@ def main(argv: list[str] | None = None) -> int:
         info = fit.train_ensemble(configs.pinn_spec(params), args.data_dir, args.out_dir,
                                   args.checkpoint_dir, args.shard,
                                   {"params": params.model_dump(mode="json")},
-                                  remote=configs.ensemble_remote(params))
+                                  remote=configs.ensemble_remote(params),
+                                  on_epoch=run.log_shard_losses)
+        run.log_dataset(args.data_dir / "train.parquet", "training")
         if args.shard is not None:
             print(f"shard {args.shard} written to {store.shard_file(args.out_dir, args.shard)}")
             return 0
@@ -57,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         io.write_json(args.reports_dir / "metrics" / "train_pinn.json", metrics)
         for row in rows:
             run.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=row["epoch"])
-        run.log_metrics(metrics)
+        headline.write_headline(args.reports_dir, "train_pinn", metrics, run)
         run.log_artifact(args.reports_dir / "figures" / "fig08_pinn_loss.png")
         run.log_artifact(args.out_dir)
     return 0

@@ -33,8 +33,8 @@ from pipeline import _entries, _ok, _run, dvc_status, md5_file, output_md5s, tak
 
 #: Metrics keys that measure the machine, not the result: wall times of stages and fits, predict
 #: times and per-second rates. They are the only metrics keys that differ between two clean runs
-#: (simulate/preprocess/train_pinn wall_time_s, train_pinn member_samples_per_s, train_baselines
-#: gmr.fit_time_s and <net>.wall_time_s/member_samples_per_s, evaluate <split>.models.<model>.
+#: (simulate/preprocess/train_pinn wall_time_s, train_pinn member_samples_per_s, train_gmr
+#: fit_time_s and <net>.wall_time_s/member_samples_per_s, evaluate <split>.models.<model>.
 #: predict_time_s/predict_us_per_sample).
 TIMING_KEYS = frozenset({"wall_time_s", "fit_time_s", "predict_time_s", "predict_us_per_sample",
                          "member_samples_per_s",
@@ -277,9 +277,9 @@ def test_two_clean_pipelines_give_the_same_bytes(second_started, smoke) -> None:
     data/ and models/ no exception at all. Metrics JSONs are equal except TIMING_KEYS.
 
     Measured: the only metrics keys that differ between two clean runs on CPU are
-    ``wall_time_s`` (simulate, preprocess, train_pinn, train_baselines' standard_nn and
-    physics_free), ``member_samples_per_s`` (train_pinn, the two baseline networks),
-    ``fit_time_s`` (train_baselines' gmr) and ``predict_time_s``/``predict_us_per_sample``
+    ``wall_time_s`` (simulate, preprocess, train_pinn, train_standard_nn and
+    train_physics_free), ``member_samples_per_s`` (train_pinn, the two baseline networks),
+    ``fit_time_s`` (train_gmr) and ``predict_time_s``/``predict_us_per_sample``
     (evaluate, every model and split): wall-clock measurements of this machine's load. The
     files carrying them differ only there: Table 3 and its OOD table (.md and .csv, column
     "predict time (us/sample)") and REPORT.md (the training table's "wall time (s)" column,
@@ -345,7 +345,7 @@ def test_changing_one_param_reruns_exactly_the_stages_that_depend_on_it(
 
     evaluate.stride: a real ``dvc repro`` then runs exactly those stages plus every stage
     downstream of them (evaluate, register, report), skips all others, and leaves a clean
-    status at the new value. baselines.gmr.max_iter (a real rerun would cost train_baselines
+    status at the new value. baselines.gmr.max_iter (a real rerun would cost train_gmr
     and evaluate too): ``dvc repro --dry`` plans exactly the declaring stage, and restoring the
     value restores a clean status."""
     second = _second(second_started)

@@ -24,8 +24,12 @@ from pipeline import _entries, _ok, _run, _runs, dvc_status, md5_file, wait_unti
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
 
-#: Runs the train_baselines stage logs, one per trained model.
+#: The fitted baselines, each its own stage ``train_<model>`` with one MLflow run.
 BASELINE_RUNS = ("gmr", "standard_nn", "physics_free")
+#: Stages that log no MLflow run of their own (sync_tracking logs only what it restores).
+NO_RUN_STAGES = ("sync_tracking",)
+#: Stages whose run has no metrics (train_naive fits nothing).
+NO_METRICS_STAGES = ("train_naive",)
 #: The paper's figures the pipeline must produce (file name prefixes in reports/figures).
 PAPER_FIGURES = ("fig02", "fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10")
 
@@ -107,6 +111,36 @@ def test_switching_executors_or_workers_reruns_nothing(smoke: dict[str, Any]) ->
         path.write_text(original)
 
 
+@pytest.mark.parametrize("key, value, stage", [
+    ("baselines.gmr.n_components", 3, "train_gmr"),
+    ("physics.lam", 0.5, "train_pinn"),
+])
+def test_a_baselines_params_rerun_only_it_and_its_readers(smoke: dict[str, Any], key: str,
+                                                          value: Any, stage: str) -> None:
+    """Each baseline is its own stage: changing GMR's params marks train_gmr (and what reads
+    models/baselines) changed, never the PINN or the network baselines; lambda changes the PINN,
+    not the physics-free ensemble, which is the PINN without physics by definition."""
+    _ok(smoke["repro"])
+    root, env = smoke["root"], smoke["env"]
+    path = root / "params.yaml"
+    original = path.read_text()
+    try:
+        p = yaml.safe_load(original)
+        section, *rest = key.split(".")
+        node = p[section]
+        for k in rest[:-1]:
+            node = node.setdefault(k, {})
+        node[rest[-1]] = value
+        path.write_text(yaml.safe_dump(p, sort_keys=False))
+        changed = set(dvc_status(root, env)) - {"sync_tracking"}
+    finally:
+        path.write_text(original)
+    assert stage in changed, changed
+    others = {"train_gmr", "train_standard_nn", "train_physics_free", "train_pinn",
+              "train_naive", "simulate", "preprocess", "train_forecaster"} - {stage}
+    assert not changed & others, changed
+
+
 def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) -> None:
     _ok(smoke["repro"])
     root = smoke["root"]
@@ -115,14 +149,11 @@ def test_mlflow_run_per_stage_with_dep_md5_from_dvc_lock(smoke: dict[str, Any]) 
     runs = [r for r in _runs(db) if "dvc_exp_name" not in r["tags"]]  # `dvc repro` runs
     lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
     for name in smoke["dvc_yaml"]["stages"]:
-        if name == "sync_tracking":  # logs a run only for what it restores (nothing here)
+        if name in NO_RUN_STAGES:  # sync_tracking logs only what it restores (nothing here)
             assert not [r for r in runs if r["tags"].get("dvc_stage") == name]
             continue
         mine = [r for r in runs if r["tags"].get("dvc_stage") == name]
-        # One run per stage; train_baselines logs one per trained model (train_baselines/<model>).
-        expected = {f"train_baselines/{m}" for m in BASELINE_RUNS} if name == "train_baselines" \
-            else {name}
-        assert sorted(r["name"] for r in mine) == sorted(expected), f"stage {name}: {mine}"
+        assert [r["name"] for r in mine] == [name], f"stage {name}: {mine}"
         deps = {d["path"]: d["md5"] for d in lock[name].get("deps", [])}
         assert deps, name
         for run in mine:
@@ -158,8 +189,7 @@ def test_exp_run_is_tagged_with_the_experiment_name(smoke: dict[str, Any]) -> No
     assert not [r for r in new if r["tags"].get("dvc_stage") == "sync_tracking"]
     for stage in ran:
         mine = [r for r in new if r["tags"].get("dvc_stage") == stage]
-        assert len(mine) == (len(BASELINE_RUNS) if stage == "train_baselines" else 1), \
-            f"{stage}: {len(mine)} new runs"
+        assert len(mine) == 1, f"{stage}: {len(mine)} new runs"
         for run in mine:
             assert run["status"] == "FINISHED"
             assert run["tags"].get("dvc_exp_name") == exp, run["tags"]
@@ -214,7 +244,7 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
     assert set(chosen) <= tagged, tagged
     # each experiment runs up to evaluate only (what Table 1 reads), not forecast and after
     ran = {r["tags"].get("dvc_stage") for r in new} - {None}
-    assert {"train_pinn", "train_baselines", "evaluate"} <= ran, ran
+    assert {"train_pinn", "train_physics_free", "evaluate"} <= ran, ran
     assert not ran & {"forecast", "conflict", "register", "report", "sync_tracking"}, ran
     bad = _run(["python", "-m", "uam_pinn.reporting.table1", "run", "--configs", "t1-nope"],
                root, env)
@@ -260,12 +290,13 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
             tags = {t["key"]: t["value"] for t in run["data"].get("tags", [])}
             if "dvc_stage" in tags and "dvc_exp_name" not in tags:
                 by_stage.setdefault(tags["dvc_stage"], []).append((run, tags))
-        assert set(by_stage) == set(smoke["dvc_yaml"]["stages"]) - {"sync_tracking"}, \
+        assert set(by_stage) == set(smoke["dvc_yaml"]["stages"]) - set(NO_RUN_STAGES), \
             sorted(by_stage)
         for stage, entries in by_stage.items():
             for run, tags in entries:
                 assert run["info"]["status"] == "FINISHED"
-                assert run["data"].get("metrics"), f"{stage}: no metrics via REST"
+                assert run["data"].get("metrics") or stage in NO_METRICS_STAGES, \
+                    f"{stage}: no metrics via REST"
                 assert "git_commit" in tags and "pipeline_id" in tags
         for stage in ("simulate", "train_pinn", "evaluate"):
             run_id = by_stage[stage][0][0]["info"]["run_id"]

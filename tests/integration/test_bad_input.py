@@ -193,7 +193,9 @@ class Case:
         args = {
             "train_pinn": ["--data-dir", self.data, "--out-dir", self.root / "out_pinn",
                            "--reports-dir", self.reports, "--checkpoint-dir", self.root / "ck"],
-            "train_baselines": ["--data-dir", self.data, "--out-dir", self.root / "out_base",
+            # the physics-free ensemble's stage (train_physics_free): it reads ensemble.*
+            "train_baselines": ["--model", "physics_free", "--data-dir", self.data,
+                                "--out-dir", self.root / "out_base",
                                 "--reports-dir", self.reports,
                                 "--checkpoint-dir", self.root / "ck"],
             "evaluate": ["--data-dir", self.data, "--models-dir", self.models,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shlex
@@ -372,3 +373,27 @@ def test_a_stage_start_marks_runs_of_killed_processes_killed(monkeypatch: pytest
     finally:
         live.kill()
         live.wait(timeout=30)
+
+
+def test_headline_goes_to_the_stage_run_and_its_parent_grouped_with_slashes(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, migrated_db: Path) -> None:
+    """The runs table shows a stage's headline on its own row and on the pipeline's parent
+    row, with ``/``-grouped keys (the UI groups on ``/``); nothing dotted reaches MLflow."""
+    from uam_pinn.pipeline import headline
+
+    repo = _make_git_repo(tmp_path / "repo", migrated_db)
+    monkeypatch.chdir(repo)
+    detail = {"wall_time_s": 3.0, "splits": {"test": {"models": {"imm": {"horizons": {
+        "5": {"pos_err_median_ft": 9.0, "n_diverged": 0}}}}}}}
+    with stage_run("forecast") as run:
+        headline.write_headline(repo / "reports", "forecast", detail, run)
+        run.log_metrics({"splits.test.models.imm.horizons.0.5.nll": 1.5})
+    client = _client(repo)
+    own = client.get_run(run.run_id).data
+    parent_id = own.tags["mlflow.parentRunId"]
+    parent = client.get_run(parent_id).data
+    expected = {"forecast/test/imm/median_ft_5s": 9.0, "forecast/wall_time_s": 3.0}
+    assert parent.metrics == expected
+    assert own.metrics == {**expected, "splits/test/models/imm/horizons/0.5/nll": 1.5}
+    assert json.loads((repo / "reports" / "headline" / "forecast.json").read_text()) == {
+        "test": {"imm": {"median_ft_5s": 9.0}}, "wall_time_s": 3.0}

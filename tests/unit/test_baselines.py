@@ -399,8 +399,11 @@ def isolated(tmp_path: Path, monkeypatch) -> Path:
 
 
 def test_stage_end_to_end(processed: Path, isolated: Path) -> None:
+    """The four baseline stages (one script, ``--model``), each writing its own model folder,
+    metrics, headline and MLflow run."""
     tmp = isolated
-    assert stage_module().main(stage_args(tmp, processed)) == 0
+    for model in ("gmr", "standard_nn", "physics_free", "naive"):
+        assert stage_module().main(["--model", model, *stage_args(tmp, processed)]) == 0
     states = segments_frame(3, 4, seed=33)[list(STATES)].to_numpy()
     preds = {}
     for name in NAMES:
@@ -413,20 +416,25 @@ def test_stage_end_to_end(processed: Path, isolated: Path) -> None:
     assert preds["physics_free"].epistemic_var is not None
     assert preds["gmr"].aleatoric_var is not None
     assert np.array_equal(preds["persistence"].mean, states)
-    metrics = json.loads((tmp / "reports" / "metrics" / "train_baselines.json").read_text())
-    assert set(metrics) == set(NAMES)
-    assert metrics["gmr"]["fit_time_s"] > 0 and metrics["gmr"]["n_samples"] == 200
+    reports = tmp / "reports"
+    gmr = json.loads((reports / "metrics" / "train_gmr.json").read_text())
+    assert gmr["fit_time_s"] > 0 and gmr["n_samples"] == 200
+    assert json.loads((reports / "headline" / "train_gmr.json").read_text())["n_samples"] == 200
     for name in ("standard_nn", "physics_free"):
-        rows = (tmp / "reports" / "plots" / f"{name}_loss.csv").read_text().strip().splitlines()
+        metrics = json.loads((reports / "metrics" / f"train_{name}.json").read_text())
+        head = json.loads((reports / "headline" / f"train_{name}.json").read_text())
+        assert head["FTL"] == metrics["FTL"] and 0 < len(head) <= 20
+        rows = (reports / "plots" / f"{name}_loss.csv").read_text().strip().splitlines()
         assert len(rows) == 1 + 3  # header + epoch 0 (before training) + 2 epochs
+    assert not (reports / "metrics" / "train_naive.json").exists()  # naive fits nothing
     with sqlite3.connect(tmp / "mlflow.db") as db:
         runs = db.execute("SELECT name, status FROM runs WHERE run_uuid NOT IN (SELECT run_uuid "
                           "FROM tags WHERE key = 'pipeline_parent')").fetchall()
         tags = dict(db.execute("SELECT t.value, r.name FROM tags t JOIN runs r "
                                "ON t.run_uuid = r.run_uuid WHERE t.key = 'model'").fetchall())
-    assert sorted(runs) == sorted((f"train_baselines/{n}", "FINISHED")
-                                  for n in ("gmr", "standard_nn", "physics_free"))
-    assert tags == {n: f"train_baselines/{n}" for n in ("gmr", "standard_nn", "physics_free")}
+    assert sorted(runs) == sorted((f"train_{n}", "FINISHED")
+                                  for n in ("gmr", "standard_nn", "physics_free", "naive"))
+    assert tags == {n: f"train_{n}" for n in ("gmr", "standard_nn", "physics_free", "naive")}
 
 
 def test_stage_missing_train_split_raises_and_writes_nothing(processed: Path,
@@ -435,11 +443,13 @@ def test_stage_missing_train_split_raises_and_writes_nothing(processed: Path,
     data = tmp / "no_train"
     data.mkdir()
     shutil.copy(processed / "scaler.json", data / "scaler.json")
-    with pytest.raises((FileNotFoundError, ValueError), match="train.parquet"):
-        stage_module().main(stage_args(tmp, data))
+    for model in ("gmr", "standard_nn", "physics_free"):
+        with pytest.raises((FileNotFoundError, ValueError), match="train.parquet"):
+            stage_module().main(["--model", model, *stage_args(tmp, data)])
+        assert not (tmp / "reports" / "metrics" / f"train_{model}.json").exists()
+        assert not (tmp / "reports" / "headline" / f"train_{model}.json").exists()
     models = tmp / "models"
     assert not models.exists() or not any(models.rglob("*"))
-    assert not (tmp / "reports" / "metrics" / "train_baselines.json").exists()
 
 
 # ---------------------------------------------------------------------------- bad folders

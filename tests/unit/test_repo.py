@@ -219,6 +219,14 @@ def test_library_code_never_reads_params_yaml() -> None:
                         f"{path}: library code calls load_params")
 
 
+def _module_constant(path: Path, name: str):
+    """The literal value of module-level ``name = ...`` in ``path``."""
+    for node in _tree(path).body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == name for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise AssertionError(f"{path}: no module constant {name}")
+
+
 #: train_forecaster.py reads ``forecaster_plan`` only with ``--plan`` (stage train_forecaster_plan).
 FLAG_SECTIONS = {"--plan": {"forecaster_plan"}}
 
@@ -244,6 +252,14 @@ def test_stage_param_sections_listed_in_dvc_yaml(stage_name: str) -> None:
     for flag, sections in FLAG_SECTIONS.items():
         if flag not in stage["cmd"].split():
             used -= sections
+    argv = stage["cmd"].split()
+    if "--model" in argv:  # train_baselines.py: one stage per baseline, sections per model
+        used -= {"tracking"}
+        declared = _module_constant(_stage_script(stage), "SECTIONS")
+        assert used <= set().union(*map(set, declared.values())), (
+            f"{stage_name}: the script reads {sorted(used)}, more than its SECTIONS declare")
+        used = set(declared[argv[argv.index("--model") + 1]])
+        assert listed == used, f"{stage_name}: dvc.yaml params {sorted(listed)} != SECTIONS {sorted(used)}"
     if not names:  # a stage without params (report): it must not claim any in dvc.yaml
         assert not listed, f"{stage_name}: lists params {sorted(listed)} but never loads them"
         return

@@ -68,11 +68,9 @@ def make_metrics() -> dict[str, dict]:
                                 "rollout_segments": 200},
                      "test": _split(), "ood": _split()},
         "train_pinn": {"ITL": 0.5646, "FTL": 0.2964880, "wall_time_s": 817.4, "n_pairs": 31960},
-        "train_baselines": {
-            "gmr": {"fit_time_s": 3.0, "n_samples": 1000},
-            "standard_nn": {"ITL": 1.1, "FTL": 0.05, "wall_time_s": 60.0, "n_pairs": 31960},
-            "physics_free": {"ITL": 0.9, "FTL": 0.2, "wall_time_s": 700.0, "n_pairs": 31960},
-            "persistence": {"trained": False}},
+        "train_gmr": {"fit_time_s": 3.0, "n_samples": 1000},
+        "train_standard_nn": {"ITL": 1.1, "FTL": 0.05, "wall_time_s": 60.0, "n_pairs": 31960},
+        "train_physics_free": {"ITL": 0.9, "FTL": 0.2, "wall_time_s": 700.0, "n_pairs": 31960},
         "simulate": {"n_segments": 999, "n_diverged": 1, "airspeed_kt_min.hover": 0.2,
                      "airspeed_kt_max.hover": 31.3},
         "preprocess": {"n_train_segments": 799, "n_test_segments": 200, "n_ood_segments": 97},
@@ -335,3 +333,35 @@ def test_fmt() -> None:
     assert report.fmt(None) == "n/a" and report.fmt(float("nan")) == "n/a"
     assert report.fmt(0.123456) == "0.1235" and report.fmt(12) == "12"
     assert report.fmt("Adam") == "Adam" and report.fmt([0.1, 1.0]) == "0.1, 1"
+
+
+def test_training_table_reads_one_metrics_file_per_baseline_stage() -> None:
+    text = report.render(make_metrics())
+    training = text.split("## Training", 1)[1].split("\n## ", 1)[0]
+    rows = [r for r in training.splitlines() if r.startswith("|")]
+    # header, separator, then PINN, GMR, standard NN, physics-free in that order
+    assert len(rows) == 2 + 4, rows
+    assert "31960" in rows[-1] and "700" in rows[-1] and "0.9" in rows[-1], rows[-1]
+
+
+@pytest.mark.parametrize("is_champion, champion, expected", [
+    (True, 7, "yes: models:/uam-pinn-ensemble@champion is v7"),
+    (False, 3, "no: @champion is v3"),
+])
+def test_report_names_the_registered_version_and_whether_it_is_the_champion(
+        is_champion: bool, champion: int, expected: str) -> None:
+    m = make_metrics()
+    m["register"] = {"registered_version": 7, "champion_version": champion,
+                     "is_champion": is_champion, "metric": "test.models.pinn.nll_n",
+                     "score": -5.9, "reason": "r",
+                     "forecaster": {"registered_version": None, "champion_version": None,
+                                    "is_champion": False, "reason": "unreachable"}}
+    section = report.render(m).split("## Registered models", 1)[1].split("\n## ", 1)[0]
+    ensemble = next(r for r in section.splitlines() if r.startswith("| uam-pinn-ensemble"))
+    assert [c.strip() for c in ensemble.split("|")][2] == "v7" and expected in ensemble, ensemble
+    forecaster = next(r for r in section.splitlines() if r.startswith("| uam-pinn-forecaster"))
+    assert "not registered" in forecaster
+
+
+def test_report_without_register_metrics_says_so() -> None:
+    assert "No register metrics found" in report.render(make_metrics())

@@ -60,20 +60,40 @@ def write_outputs(summary: dict, out_dir: Path) -> None:
             "controller tracks); the other models see the measured histories only.\n\n"
             + _md(df) + "\n")
     io.write_text(out_dir / "tables" / "conflict.md", text)
+    # One small panel per model and separation minimum (9 overlapping reliability curves with
+    # error bars cannot be read): bins with fewer than 30 pairs drawn faded, the Brier score and
+    # the largest gap over bins of >= 30 pairs in each panel.
     levels = list(next(iter(summary["models"].values())))
-    fig, axes = plt.subplots(1, len(levels), figsize=(5 * len(levels), 4.5), squeeze=False)
-    for ax, level in zip(axes[0], levels):
-        ax.plot([0, 1], [0, 1], "k:", lw=1)
-        for name, lv in summary["models"].items():
-            bins = [b for b in lv[level]["reliability"] if b["count"] > 0]
-            x = [b["mean_p"] for b in bins]
-            y = [b["observed"] for b in bins]
-            err = [[max(o - b["ci_lo"], 0.0) for o, b in zip(y, bins)],
-                   [max(b["ci_hi"] - o, 0.0) for o, b in zip(y, bins)]]
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=name)
-        ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="predicted P(loss of separation)",
-               ylabel="observed frequency (95 % Wilson)", title=f"minimum {level}")
-        ax.legend(fontsize=8)
+    names = list(summary["models"])
+    fig, axes = plt.subplots(len(levels), len(names), figsize=(2.3 * len(names), 2.5 * len(levels)),
+                             squeeze=False, sharex=True, sharey=True)
+    for row, level in enumerate(levels):
+        for col, name in enumerate(names):
+            ax, lv = axes[row][col], summary["models"][name][level]
+            ax.plot([0, 1], [0, 1], "k:", lw=1)
+            for big in (False, True):
+                bins = [b for b in lv["reliability"] if b["count"] > 0 and (b["count"] >= 30) == big]
+                if not bins:
+                    continue
+                y = [b["observed"] for b in bins]
+                err = [[max(o - b["ci_lo"], 0.0) for o, b in zip(y, bins)],
+                       [max(b["ci_hi"] - o, 0.0) for o, b in zip(y, bins)]]
+                ax.errorbar([b["mean_p"] for b in bins], y, yerr=err, fmt="o", ms=4, capsize=2,
+                            color="C0", alpha=1.0 if big else 0.3, lw=1)
+            gap = lv.get("max_reliability_gap")
+            ax.text(0.03, 0.97, f"Brier {lv.get('brier', float('nan')):.3f}"
+                    + ("" if gap is None else f"\ngap {gap:.3f}"),
+                    transform=ax.transAxes, va="top", fontsize=7)
+            ax.set(xlim=(0, 1), ylim=(0, 1))
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(name, fontsize=8)
+            if row == len(levels) - 1:
+                ax.set_xlabel("predicted P(LoS)", fontsize=8)
+            if col == 0:
+                ax.set_ylabel(f"{level}\nobserved frequency", fontsize=8)
+    fig.suptitle("Conflict reliability per model (95 % Wilson intervals; faded: bins of < 30 "
+                 "pairs)", fontsize=10)
     fig.tight_layout()
     io.save_figure(fig, out_dir / "figures" / "extra_conflict_reliability.png")
     plt.close(fig)

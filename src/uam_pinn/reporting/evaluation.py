@@ -96,21 +96,28 @@ def write_tables(results: dict, tables: Path) -> None:
 
 
 def write_plot_data(results: dict, cfg: EvalSettings, plots: Path) -> None:
-    """Calibration and error-vs-horizon curves (test split) for ``dvc plots``."""
-    cal = []
-    for name in MODEL_ORDER:
-        c = results["test"]["models"].get(name, {}).get("uncertainty", {}).get("combined")
-        if c is not None:
-            cal += [{"model": name, "nominal": float(k), "observed": v}
-                    for k, v in c["calibration"].items()]
-    io.write_text(plots / "calibration.csv", pd.DataFrame(cal).to_csv(index=False))
-    rows = []
+    """Calibration and error-vs-horizon curves (test split) for ``dvc plots``: wide files, one
+    column per model, so ``dvc plots show`` draws one line per model.
+
+    ``calibration.csv``: ``nominal`` and, per model, observed minus nominal coverage of the
+    central interval (0 = calibrated; combined variance). ``error_vs_horizon.csv``:
+    ``horizon_s`` and, per model, the median rollout position error (ft; empty where a rollout
+    diverged)."""
+    cal: dict[str, dict[float, float]] = {}
+    err: dict[str, dict[float, float]] = {}
     for name in MODEL_ORDER:
         m = results["test"]["models"].get(name)
-        if m is not None:
-            rows += [{"model": name, "horizon_s": float(h), "median_position_error_ft": e}
-                     for h, e in m["rollout"]["position_error_ft_median"].items()]
-    io.write_text(plots / "error_vs_horizon.csv", pd.DataFrame(rows).to_csv(index=False))
+        if m is None:
+            continue
+        c = m.get("uncertainty", {}).get("combined")
+        if c is not None:
+            cal[name] = {float(k): v - float(k) for k, v in c["calibration"].items()}
+        err[name] = {float(h): e for h, e in m["rollout"]["position_error_ft_median"].items()}
+    for file, index, columns in (("calibration.csv", "nominal", cal),
+                                 ("error_vs_horizon.csv", "horizon_s", err)):
+        table = pd.DataFrame(columns).sort_index()
+        table.index.name = index
+        io.write_text(plots / file, table.reset_index().to_csv(index=False))
 
 
 def write_figures(models: dict[str, Predictor], test: tuple, horizon: int, cfg: EvalSettings,
@@ -130,7 +137,7 @@ def write_figures(models: dict[str, Predictor], test: tuple, horizon: int, cfg: 
 
     fig = figures.fig03_paths({r: (truth[i, k_idx, :3], {"pinn": path("pinn", i)})
                                for r, i in chosen.items()},
-                              f"Fig. 3: recorded vs PINN rollout path ({rule})")
+                              f"Fig. 3: recorded vs PINN rollout path ({rule})", t=t)
     _save(fig, fig_dir / "fig03_paths.png")
     fig = figures.fig_xyz_time({r: (t, truth[i, k_idx, :3], {"pinn": path("pinn", i)})
                                 for r, i in chosen.items()},

@@ -11,46 +11,112 @@ from __future__ import annotations
 from typing import Any
 
 import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.colors import LogNorm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+matplotlib.use("Agg")  # before any figure is made; no display needed
 
 AXES = ("X (north)", "Y (east)", "Z (down)")
 MODEL_STYLE = {
-    "truth": dict(color="black", lw=1.8, label="recorded"),
-    "pinn": dict(color="tab:red", lw=1.3, ls="--", label="PINN ensemble"),
-    "physics_free": dict(color="tab:purple", lw=1.1, ls="-.", label="physics-free ensemble"),
-    "standard_nn": dict(color="tab:blue", lw=1.1, ls=":", label="standard NN"),
-    "gmr": dict(color="tab:green", lw=1.1, ls="--", label="GMR"),
-    "persistence": dict(color="grey", lw=1.0, ls=":", label="persistence"),
-    "constant_velocity": dict(color="tab:brown", lw=1.0, ls=":", label="constant velocity"),
+    "truth": {"color": "black", "lw": 1.8, "label": "recorded"},
+    "pinn": {"color": "tab:red", "lw": 1.3, "ls": "--", "label": "PINN ensemble"},
+    "physics_free": {"color": "tab:purple", "lw": 1.1, "ls": "-.",
+                     "label": "physics-free ensemble"},
+    "standard_nn": {"color": "tab:blue", "lw": 1.1, "ls": ":", "label": "standard NN"},
+    "gmr": {"color": "tab:green", "lw": 1.1, "ls": "--", "label": "GMR"},
+    "persistence": {"color": "grey", "lw": 1.0, "ls": ":", "label": "persistence"},
+    "constant_velocity": {"color": "tab:brown", "lw": 1.0, "ls": ":",
+                          "label": "constant velocity"},
 }
 
 
+# Fig. 3's view box: the recorded path's range on each axis widened by this fraction of that
+# range plus this many feet each side (so a hover segment is not a point).
+PATH_MARGIN_FRAC = 0.25
+PATH_MARGIN_FT = 10.0
+# Fig. 9's logarithmic colour scale: errors below the floor or above the ceiling (ft) take the
+# end colours and the colorbar shows an arrow for them.
+ERROR_FLOOR_FT = 1e-2
+ERROR_CEIL_FT = 1e4
+
+
 def _style(name: str) -> dict:
-    return MODEL_STYLE.get(name, dict(lw=1.0, label=name))
+    return MODEL_STYLE.get(name, {"lw": 1.0, "label": name})
 
 
-def fig03_paths(panels: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]], title: str
-                ) -> plt.Figure:
+def _path_box(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo (3,), hi (3,)) of the view box around a recorded path ``rel`` (T, 3)."""
+    lo, hi = np.nanmin(rel, axis=0), np.nanmax(rel, axis=0)
+    margin = PATH_MARGIN_FRAC * (hi - lo) + PATH_MARGIN_FT
+    return lo - margin, hi + margin
+
+
+def _cut_at_box(rel: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, int | None]:
+    """``rel`` (T, 3) up to its first sample outside [lo, hi] (or non-finite), NaN after it.
+
+    Matplotlib's 3-D axes do not clip lines, so a path that leaves the box is cut there: the
+    sample where it leaves is moved onto the box's face along the last segment, and every later
+    sample is NaN. Returns the cut path and the index of the first sample outside (None if the
+    path stays inside).
+    """
+    with np.errstate(invalid="ignore"):
+        inside = np.all(np.isfinite(rel) & (rel >= lo) & (rel <= hi), axis=1)
+    if inside.all():
+        return rel.copy(), None
+    k = int(np.argmin(inside))
+    out = np.array(rel, dtype=float)
+    out[k:] = np.nan
+    if k > 0 and np.all(np.isfinite(rel[k])):
+        p0, d = rel[k - 1], rel[k] - rel[k - 1]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            frac = np.where(d > 0, (hi - p0) / d, np.where(d < 0, (lo - p0) / d, np.inf))
+        out[k] = p0 + float(np.clip(np.nanmin(frac), 0.0, 1.0)) * d
+    return out, k
+
+
+def fig03_paths(panels: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]], title: str,
+                t: np.ndarray | None = None) -> plt.Figure:
     """Paper Fig. 3: 3-D recorded vs predicted path, one panel per regime.
+
+    The view is the recorded path's box (its range on each axis plus ``PATH_MARGIN_FRAC`` of
+    that range and ``PATH_MARGIN_FT`` each side), so a diverging prediction cannot shrink the
+    recorded path to a point: a predicted path is cut where it leaves the box, and its legend
+    entry says when. The recorded path is drawn last, thick and black.
 
     Args:
         panels: regime -> (recorded xyz (T, 3), {model: predicted xyz (T, 3)}), ft.
+        t: (T,) time of each sample (s), for the legend; without it the legend gives the
+            sample index.
     """
-    fig = plt.figure(figsize=(5.2 * len(panels), 5.0))
+    fig = plt.figure(figsize=(5.6 * len(panels), 5.4))
     for i, (regime, (truth, preds)) in enumerate(panels.items()):
         ax = fig.add_subplot(1, len(panels), i + 1, projection="3d")
+        ax.computed_zorder = False  # draw in zorder, so the recorded path stays on top
         o = truth[0]
-        for name, xyz in {"truth": truth, **preds}.items():
-            ax.plot(xyz[:, 0] - o[0], xyz[:, 1] - o[1], -(xyz[:, 2] - o[2]), **_style(name))
-        ax.set_xlabel("north (ft)")
-        ax.set_ylabel("east (ft)")
+        flip = np.array([1.0, 1.0, -1.0])  # NED down -> altitude
+        rec = (truth - o) * flip
+        lo, hi = _path_box(rec)
+        handles = []
+        for name, xyz in preds.items():
+            cut, k = _cut_at_box((np.asarray(xyz, dtype=float) - o) * flip, lo, hi)
+            style = _style(name)
+            if k is not None:
+                when = f"t = {t[k]:.3g} s" if t is not None else f"sample {k}"
+                style = {**style, "label": f"{style['label']} (leaves the plot at {when})"}
+            handles += ax.plot(cut[:, 0], cut[:, 1], cut[:, 2], zorder=2, **style)
+        truth_line, = ax.plot(rec[:, 0], rec[:, 1], rec[:, 2], zorder=3,
+                              **{**_style("truth"), "lw": 2.6})
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_xlabel("north from start (ft)")
+        ax.set_ylabel("east from start (ft)")
         ax.set_zlabel("altitude change (ft)")
         ax.set_title(regime)
-    fig.axes[0].legend(loc="upper left", fontsize=8)
+        ax.legend(handles=[truth_line, *handles], loc="upper center", bbox_to_anchor=(0.5, 0.02),
+                  fontsize=8, frameon=False)
     fig.suptitle(title)
     fig.tight_layout()
     return fig
@@ -118,9 +184,32 @@ def fig_bands(rows: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], kind: 
     return fig
 
 
+def _error_norm(err: np.ndarray) -> tuple[LogNorm, str]:
+    """Log colour norm for absolute errors ``err`` (ft, NaN allowed) and the colorbar's extend.
+
+    Floor: the 1st percentile of the positive errors, at least ``ERROR_FLOOR_FT``; ceiling: the
+    largest error, at most ``ERROR_CEIL_FT`` (and a decade above the floor at least).
+    """
+    pos = err[np.isfinite(err) & (err > 0)]
+    vmin = max(ERROR_FLOOR_FT, float(np.percentile(pos, 1))) if len(pos) else ERROR_FLOOR_FT
+    vmax = min(ERROR_CEIL_FT, float(pos.max())) if len(pos) else ERROR_CEIL_FT
+    vmin = min(vmin, ERROR_CEIL_FT / 10)
+    vmax = max(vmax, 10 * vmin)
+    with np.errstate(invalid="ignore"):
+        over, under = bool(np.any(err > vmax)), bool(np.any(err < vmin))
+    extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get(
+        (over, under), "neither")
+    return LogNorm(vmin=vmin, vmax=vmax, clip=False), extend
+
+
 def fig09_error_gradient(rows: dict[str, tuple[np.ndarray, np.ndarray]], title: str
                          ) -> plt.Figure:
     """Paper Fig. 9: ground track coloured blue -> red by absolute error in each axis.
+
+    The colour scale is logarithmic from a floor (at least ``ERROR_FLOOR_FT``) to a ceiling (at
+    most ``ERROR_CEIL_FT``), so a rollout that diverges to 1e36 ft does not turn the whole track
+    one colour; errors above the ceiling, and non-finite ones (a prediction that overflowed),
+    take the top colour, shown by the colorbar's arrow.
 
     Args:
         rows: regime -> (recorded xyz (T, 3) ft, absolute error xyz (T, 3) ft).
@@ -132,14 +221,21 @@ def fig09_error_gradient(rows: dict[str, tuple[np.ndarray, np.ndarray]], title: 
         segs = np.concatenate([points[:-1], points[1:]], axis=1)
         for j in range(3):
             ax = axes[i, j]
-            err = np.where(np.isfinite(abs_err[:, j]), abs_err[:, j], np.nan)
-            lc = LineCollection(segs, cmap="coolwarm", linewidths=2.5)
-            lc.set_array(err[:-1])
-            lc.set_clim(0.0, np.nanmax(err) if np.isfinite(np.nanmax(err)) else 1.0)
+            err = np.asarray(abs_err[:, j], dtype=float)
+            norm, extend = _error_norm(err)
+            # A non-finite error is a diverged prediction: shown as above the ceiling.
+            err = np.where(np.isfinite(err), err, np.inf)
+            if np.isinf(err).any() and extend in ("neither", "min"):
+                extend = "max" if extend == "neither" else "both"
+            # Zero (the rollout's first sample) and overflow take the end colours, not 'bad'.
+            shown = np.clip(err, norm.vmin / 10, norm.vmax * 10)
+            lc = LineCollection(segs, cmap="coolwarm", norm=norm, linewidths=2.5)
+            lc.set_array(shown[:-1])
             ax.add_collection(lc)
             ax.autoscale()
             ax.set_aspect("equal", adjustable="datalim")
-            fig.colorbar(lc, ax=ax, label=f"|error| in {AXES[j][0]} (ft)")
+            fig.colorbar(lc, ax=ax, extend=extend,
+                         label=f"|error| in {AXES[j][0]} (ft, log scale)")
             ax.set_xlabel("east from start (ft)")
             ax.set_ylabel("north from start (ft)")
             ax.set_title(f"{regime}: error in {AXES[j]}", fontsize=10)
@@ -150,17 +246,32 @@ def fig09_error_gradient(rows: dict[str, tuple[np.ndarray, np.ndarray]], title: 
 
 def calibration(levels: list[float], observed: dict[str, list[float]], title: str
                 ) -> plt.Figure:
-    """Observed vs nominal coverage of central intervals; the diagonal is perfect."""
-    fig, ax = plt.subplots(figsize=(5.5, 5.0))
-    ax.plot([0, 1], [0, 1], color="black", lw=0.8, label="perfect calibration")
+    """Observed minus nominal coverage of central intervals against nominal coverage.
+
+    Zero is perfect calibration; above zero the intervals are too wide (they cover more than
+    they claim), below zero too narrow. The difference, not the observed coverage itself, is
+    drawn so that models a few points apart do not lie on top of each other.
+    """
+    fig, ax = plt.subplots(figsize=(6.0, 4.6))
+    nominal = np.asarray(levels, dtype=float)
+    ax.axhline(0.0, color="black", lw=0.8, label="perfect calibration")
+    spread = 0.0
     for name, obs in observed.items():
-        ax.plot(levels, obs, marker="o", ms=3, **{**_style(name), "ls": "-"})
+        diff = np.asarray(obs, dtype=float) - nominal
+        if np.isfinite(diff).any():
+            spread = max(spread, float(np.nanmax(np.abs(diff))))
+        ax.plot(nominal, diff, marker="o", ms=3, **{**_style(name), "ls": "-"})
+    lim = max(1.2 * spread, 0.05)
     ax.set_xlabel("nominal coverage of central interval")
-    ax.set_ylabel("observed coverage")
+    ax.set_ylabel("observed - nominal coverage")
     ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
+    ax.set_ylim(-lim, lim)
+    ax.text(0.99, 0.98, "above 0: intervals too wide", transform=ax.transAxes, ha="right",
+            va="top", fontsize=7, color="0.35")
+    ax.text(0.99, 0.02, "below 0: intervals too narrow", transform=ax.transAxes, ha="right",
+            va="bottom", fontsize=7, color="0.35")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best")
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return fig
@@ -168,12 +279,22 @@ def calibration(levels: list[float], observed: dict[str, list[float]], title: st
 
 def error_vs_horizon(horizons: list[float], errors: dict[str, list[float]], title: str
                      ) -> plt.Figure:
-    """Median rollout position error (ft) against prediction horizon (s), log-log."""
+    """Median rollout position error (ft) against prediction horizon (s), log-log.
+
+    A median that is not finite (most rollouts diverged; the metrics hold it as inf or None)
+    cannot be drawn on a log axis, so the model's legend entry names those horizons.
+    """
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    h = np.asarray(horizons, dtype=float)
+    order = np.argsort(h, kind="stable")
     for name, err in errors.items():
-        e = np.asarray(err, dtype=float)
-        ax.plot(horizons, np.where(np.isfinite(e) & (e > 0), e, np.nan), marker="o",
-                **{**_style(name), "ls": "-"})
+        e = np.asarray([np.nan if v is None else v for v in err], dtype=float)[order]
+        bad = ~np.isfinite(e)
+        style = {**_style(name), "ls": "-"}
+        if bad.any():
+            where = ", ".join(f"{v:g}" for v in h[order][bad])
+            style["label"] = f"{style['label']} (not finite at {where} s)"
+        ax.plot(h[order], np.where(~bad & (e > 0), e, np.nan), marker="o", **style)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("horizon (s)")

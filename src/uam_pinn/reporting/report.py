@@ -290,7 +290,8 @@ def _dataset(m: dict) -> list[str]:
 
 def _training(m: dict) -> list[str]:
     rows = []
-    for name, info in [("pinn", m.get("train_pinn"))] + list((m.get("train_baselines") or {}).items()):
+    for name in ("pinn", "gmr", "standard_nn", "physics_free"):
+        info = m.get(f"train_{name}")
         if not isinstance(info, dict) or info.get("trained") is False:
             continue
         wall = info.get("wall_time_s", info.get("fit_time_s"))
@@ -301,6 +302,32 @@ def _training(m: dict) -> list[str]:
     return [_table(rows, ["model", "ITL", "FTL", "training pairs", "wall time (s)"]),
             "", "ITL/FTL: member-mean total loss at the first and last epoch (GMR: EM fit, no loss "
             "curve)."]
+
+
+def _registry(m: dict) -> list[str]:
+    """Which registered version the pipeline's models are, and whether ``@champion`` serves
+    it (``metrics/register.json``)."""
+    reg = m.get("register")
+    if not isinstance(reg, dict):
+        return ["No register metrics found (run the register stage)."]
+    rows = []
+    for name, d in (("uam-pinn-ensemble (PINN)", reg), ("uam-pinn-forecaster", reg.get("forecaster"))):
+        if not isinstance(d, dict):
+            continue
+        version, champ = d.get("registered_version"), d.get("champion_version")
+        if version is None:
+            serves = "not registered"
+        elif d.get("is_champion"):
+            serves = f"yes: models:/{name.split()[0]}@champion is v{version}"
+        else:
+            serves = ("no champion" if champ is None else
+                      f"no: @champion is v{champ}")
+        rows.append([name, "-" if version is None else f"v{version}", serves,
+                     d.get("metric"), d.get("score"), d.get("reason")])
+    return ["The models this report describes, as the `register` stage registered them "
+            "(versions are those of the tracking DB the pipeline ran with).", "",
+            _table(rows, ["registered model", "version", "is the champion", "deciding metric",
+                          "score", "decision"])]
 
 
 def _table1(m: dict) -> list[str]:
@@ -426,7 +453,8 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
     """Render the report.
 
     Args:
-        metrics: file stem -> parsed JSON (``evaluate``, ``train_pinn``, ``train_baselines``,
+        metrics: file stem -> parsed JSON (``evaluate``, ``train_pinn``, ``train_<baseline>``,
+            ``register``,
             ``simulate``, ``preprocess``, optional ``table1``); any may be missing.
         figures: figure file names (in ``reports/figures``) to embed, in order.
 
@@ -448,6 +476,7 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
     section("Configuration", [_table([[k, v] for k, v in cfg.items()], ["setting", "value"])]
             if isinstance(cfg, dict) and cfg else ["No evaluate configuration found."])
     section("Training", _training(metrics))
+    section("Registered models", _registry(metrics))
     section("Table 1: configurations", _table1(metrics))
     section("Table 2: optimal configuration", _table2(metrics))
     ev = metrics.get("evaluate") or {}

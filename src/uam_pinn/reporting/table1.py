@@ -9,7 +9,7 @@ number of models, with the initial and final total loss (ITL, FTL). ``CONFIGS`` 
 rows as published (``PAPER_TABLE1``) and, as extras, Table 2's optimal configuration and the
 learning rate the paper's text names (1e-5). Each configuration is a ``dvc exp run --queue``
 with ``-S`` overrides of params.yaml and the target ``evaluate``, so each configuration runs
-the stages Table 1 reads (train_pinn, train_baselines with the physics-free ensemble, and
+the stages Table 1 reads (train_pinn, train_physics_free, and
 evaluate; the forecast, conflict and later stages keep the baseline's outputs) and
 ``dvc exp show`` / the MLflow UI line the runs up. ``collect`` reads ``dvc exp show --json`` and the loss curves committed in each
 experiment (``git show <rev>:reports/plots/pinn_loss.csv``). The paper's ITL/FTL are printed
@@ -122,7 +122,7 @@ def collect_rows(root: Path, names: list[str]) -> tuple[list[dict], dict[str, st
     shown = json.loads(_dvc(["exp", "show", "--json", "--all-commits"], root))
     found: dict[str, tuple[str, dict]] = {}
     for name, rev, data in _walk(shown):
-        if not _get(data, "metrics", "reports/metrics/train_pinn.json"):
+        if not _get(data, "metrics", "reports/headline/train_pinn.json"):
             continue  # queued, running or failed: no results yet
         if name in names and (name not in found or (data.get("timestamp") or "") >
                               (found[name][1].get("timestamp") or "")):
@@ -133,17 +133,17 @@ def collect_rows(root: Path, names: list[str]) -> tuple[list[dict], dict[str, st
             continue
         rev, data = found[name]
         p = _get(data, "params", "params.yaml")
-        pinn = _get(data, "metrics", "reports/metrics/train_pinn.json")
-        ev = _get(data, "metrics", "reports/metrics/evaluate.json")
-        test = (ev.get("test") or {}).get("models") or {}
+        # the headline metrics files (what `dvc exp show` carries; pipeline.headline)
+        pinn = _get(data, "metrics", "reports/headline/train_pinn.json")
+        test = _get(data, "metrics", "reports/headline/evaluate.json").get("test") or {}
         rows.append({
             "name": name, "n_segments": p.get("train", {}).get("n_segments"),
             "n_train_pairs": pinn.get("n_pairs"), "epochs": p.get("train", {}).get("epochs"),
             "lr": p.get("train", {}).get("lr"), "nodes": p.get("model", {}).get("hidden"),
             "members": p.get("ensemble", {}).get("members"),
             "lambda": p.get("physics", {}).get("lam"), "ITL": pinn.get("ITL"), "FTL": pinn.get("FTL"),
-            "test_mse_n": (test.get("pinn") or {}).get("point", {}).get("mse_n"),
-            "physics_free_test_mse_n": (test.get("physics_free") or {}).get("point", {}).get("mse_n"),
+            "test_mse_n": (test.get("pinn") or {}).get("mse_n"),
+            "physics_free_test_mse_n": (test.get("physics_free") or {}).get("mse_n"),
             "wall_time_s": pinn.get("wall_time_s")})
         revs[name] = rev
     return rows, revs

@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -93,7 +93,7 @@ def _read_checkpoint(checkpoint: Path | None, device: str) -> dict | None:
         return None
     try:
         return torch.load(checkpoint, weights_only=True, map_location=device)
-    except Exception as err:  # torch raises pickle/zip/runtime errors for a damaged file
+    except Exception as err:  # noqa: BLE001 - torch raises pickle/zip/runtime errors here
         warnings.warn(f"{checkpoint}: unreadable checkpoint ({type(err).__name__}); "
                       "training this shard from the start", stacklevel=2)
         return None
@@ -101,9 +101,15 @@ def _read_checkpoint(checkpoint: Path | None, device: str) -> dict | None:
 
 def train_shard(member_ids: list[int], pairs: PairData, norm: Normalisation, body: RigidBody,
                 model: ModelConfig, cfg: TrainConfig, checkpoint: Path | None = None,
-                device: str = "cpu", progress: Callable[[int], None] | None = None
+                device: str = "cpu", progress: Callable[[int], None] | None = None,
+                on_epoch: Callable[[int, np.ndarray], None] | None = None
                 ) -> tuple[StatePredictor, np.ndarray]:
     """Train members ``member_ids`` together; resume from ``checkpoint`` when it exists.
+
+    ``progress(1)`` is called after each epoch trained here; ``on_epoch(e, losses)`` with a
+    copy of history row e, (M, 4), for every row: 0 and (on resume) the epochs the checkpoint
+    already holds first, then each epoch as it ends (after its checkpoint). Neither changes
+    the training.
 
     Returns:
         (trained predictor on CPU, history (epochs + 1, M, 4): row 0 is the initial total loss
@@ -125,6 +131,9 @@ def train_shard(member_ids: list[int], pairs: PairData, norm: Normalisation, bod
         start_epoch = int(state["epoch"]) + 1
     else:
         history[0] = evaluate_losses(predictor, pairs, body, cfg, model).numpy()
+    if on_epoch is not None:  # the initial loss and the epochs a resumed run already has
+        for done in range(start_epoch):
+            on_epoch(done, history[done].copy())
     horizon_s = model.horizon_steps * cfg.dt_s
     n_batches = math.ceil(len(pairs) / cfg.batch_size)
     for epoch in range(start_epoch, cfg.epochs + 1):
@@ -145,6 +154,8 @@ def train_shard(member_ids: list[int], pairs: PairData, norm: Normalisation, bod
                 "member_ids": torch.tensor(member_ids), "epochs": cfg.epochs, "epoch": epoch,
                 "model": predictor.state_dict(), "optimizer": opt.state_dict(),
                 "history": torch.from_numpy(history), "config": str(asdict(cfg))})
+        if on_epoch is not None:
+            on_epoch(epoch, history[epoch].copy())
         if progress is not None:
             progress(1)
     return predictor.cpu(), history

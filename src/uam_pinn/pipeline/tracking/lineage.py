@@ -10,11 +10,7 @@ import os
 import posixpath
 import re
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:  # heavy imports only for type checkers (mlflow alone takes ~1.4 s)
-    pass
-
+from typing import Any
 
 from uam_pinn.serving.tracking_uri import _git
 
@@ -75,6 +71,15 @@ def flatten_metrics(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, f
             if v == v and abs(v) != float("inf"):
                 out[key] = float(v)
     return out
+
+
+_DOT_NOT_IN_NUMBER = re.compile(r"(?<!\d)\.|\.(?!\d)")
+
+
+def group_key(key: str) -> str:
+    """``test.models.pinn.horizons.0.5.nll`` -> ``test/models/pinn/horizons/0.5/nll``: MLflow's
+    UI groups metrics on ``/``; a dot between two digits (a horizon such as ``0.5``) stays."""
+    return _DOT_NOT_IN_NUMBER.sub("/", key)
 
 
 def _safe_key(key: str) -> str:

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from uam_pinn.pipeline.headline import mlflow_keys
 from uam_pinn.pipeline.tracking.db import _client, _retry, ensure_experiment
 from uam_pinn.pipeline.tracking.lineage import _safe_key, flatten_metrics
 from uam_pinn.pipeline.tracking.run import stage_run
@@ -83,7 +84,8 @@ def restore_stage_run(name: str, lock_stage: Mapping[str, Any], yaml_stage: Mapp
         for path, _ in _entries(yaml_stage.get("metrics")):
             f = root / path
             if f.is_file():
-                run.log_metrics(flatten_metrics(json.loads(f.read_text(encoding="utf-8"))))
+                flat = flatten_metrics(json.loads(f.read_text(encoding="utf-8")))
+                run.log_headline(mlflow_keys(name, flat))
         for path, opts in _entries(yaml_stage.get("outs")) + _entries(yaml_stage.get("metrics")):
             f = root / path
             if opts.get("cache", True) and path not in dict(_entries(yaml_stage.get("metrics"))):

@@ -19,7 +19,12 @@ if TYPE_CHECKING:  # heavy imports only for type checkers (mlflow alone takes ~1
 
 
 from uam_pinn.errors import UserError
-from uam_pinn.pipeline.tracking.db import TrackingDBError, _client, _retry, ensure_experiment
+from uam_pinn.pipeline.tracking.db import (
+    TrackingDBError,
+    _client,
+    _retry,
+    ensure_experiment,
+)
 from uam_pinn.pipeline.tracking.lineage import (
     _MAX_PARAM_VAL_LENGTH,
     _MAX_PER_BATCH,
@@ -28,6 +33,7 @@ from uam_pinn.pipeline.tracking.lineage import (
     _safe_key,
     compute_dep_md5s,
     flatten_params,
+    group_key,
 )
 from uam_pinn.serving.tracking_uri import _sqlite_path, resolve_repo_root, tracking_uri
 
@@ -45,6 +51,7 @@ class StageRun:
         self.experiment_id = experiment_id
         self.stage = stage
         self.tracking_uri = uri
+        self.parent_run_id: str | None = None  # the pipeline's parent run, when there is one
 
     @property
     def ui_url(self) -> str:
@@ -58,9 +65,21 @@ class StageRun:
         from mlflow.entities import Metric
 
         ts = int(time.time() * 1000)
-        items = [Metric(_safe_key(k), float(v), ts, step or 0) for k, v in metrics.items()]
+        items = [Metric(_safe_key(group_key(k)), float(v), ts, step or 0)
+                 for k, v in metrics.items()]
         for i in range(0, len(items), 1000):
             _retry(lambda b=items[i : i + 1000]: self.client.log_batch(self.run_id, metrics=b))
+
+    def log_headline(self, metrics: Mapping[str, float]) -> None:
+        """Logs the stage's headline metrics (``pipeline.headline``) to this run and to the
+        pipeline's parent run, so the runs table shows them on both rows."""
+        self.log_metrics(metrics)
+        if self.parent_run_id:
+            from mlflow.entities import Metric
+
+            ts = int(time.time() * 1000)
+            items = [Metric(_safe_key(group_key(k)), float(v), ts, 0) for k, v in metrics.items()]
+            _retry(lambda: self.client.log_batch(self.parent_run_id, metrics=items))
 
     def log_params(self, params: Any) -> None:
         """Logs (nested) params; see :func:`flatten_params`. Overly long values are cut
@@ -107,6 +126,91 @@ class StageRun:
 
     def log_text(self, text: str, artifact_file: str) -> None:
         self.client.log_text(self.run_id, text, artifact_file)
+
+    def log_dataset(self, path: str | os.PathLike[str], context: str) -> None:
+        """Logs a Parquet file as a dataset input of this run (the run's Datasets column).
+
+        Name: the file name; source: its path relative to the repo (``local``); digest: the
+        file's md5, which is what ``dvc.lock`` records for it; schema (MLflow ColSpec) and
+        profile (``num_rows``, ``num_elements``) from the Parquet footer, so the rows are never
+        read. ``context`` is the input's ``mlflow.data.context`` tag (``training``,
+        ``validation``, ``evaluation``, ...). A file that cannot be read as Parquet is skipped
+        with a warning: metadata never fails the stage."""
+        import json
+
+        from mlflow.entities import Dataset, DatasetInput, InputTag
+        from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
+
+        p = Path(path)
+        try:
+            import pyarrow.parquet as pq
+
+            meta = pq.read_metadata(p)
+            schema = _colspec_json(meta.schema.to_arrow_schema())
+            digest = _md5_file(p)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file: skip, don't fail
+            log.warning("tracking: dataset %s not logged: %s", p, exc)
+            return
+        profile = {"num_rows": meta.num_rows, "num_elements": meta.num_rows * meta.num_columns}
+        dataset = Dataset(name=p.name, digest=digest, source_type="local",
+                          source=json.dumps({"uri": _repo_relative(p)}), schema=schema,
+                          profile=json.dumps(profile))
+        item = DatasetInput(dataset, [InputTag(MLFLOW_DATASET_CONTEXT, context)])
+        _retry(lambda: self.client.log_inputs(self.run_id, datasets=[item]))
+
+    def log_shard_losses(self, shard: int, epoch: int, losses: Mapping[str, float]) -> None:
+        """One shard's losses of one epoch as ``live/shard_KKK/<loss>`` at step = epoch: the
+        ``on_epoch`` of ``training.ensemble.train_ensemble``, so curves grow while it trains
+        (the UI groups keys on "/")."""
+        self.log_metrics({f"live/shard_{shard:03d}/{k}": v for k, v in losses.items()},
+                         step=epoch)
+
+
+#: Arrow type ids -> MLflow column types (``mlflow.types.DataType``); others map to string.
+_ARROW_TO_MLFLOW = {"bool": "boolean", "int8": "integer", "int16": "integer",
+                    "int32": "integer", "uint8": "integer", "uint16": "integer",
+                    "int64": "long", "uint32": "long", "uint64": "long", "halffloat": "float",
+                    "float": "float", "double": "double", "string": "string",
+                    "large_string": "string", "binary": "binary", "large_binary": "binary"}
+
+
+def _colspec_json(schema: Any) -> str:
+    """An Arrow schema as MLflow's dataset schema JSON (``{"mlflow_colspec": [...]}``)."""
+    import json
+
+    import pyarrow as pa
+    from mlflow.types import DataType
+    from mlflow.types.schema import ColSpec, Schema
+
+    cols = []
+    for field in schema:
+        t = field.type.value_type if pa.types.is_dictionary(field.type) else field.type
+        if pa.types.is_timestamp(t) or pa.types.is_date(t):
+            name = "datetime"
+        else:
+            name = _ARROW_TO_MLFLOW.get(str(t), "string")
+        cols.append(ColSpec(DataType[name], field.name))
+    return json.dumps({"mlflow_colspec": Schema(cols).to_dict()})
+
+
+def _md5_file(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.md5()
+    with open(path, "rb") as f:
+        while block := f.read(1 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _repo_relative(path: Path) -> str:
+    """``path`` relative to the cwd (a stage's wdir: the repo or DVC's experiment copy of it)
+    or else to the repo root; absolute when it is under neither."""
+    p = path.resolve()
+    for base in (Path.cwd().resolve(), resolve_repo_root()):
+        if p.is_relative_to(base):
+            return p.relative_to(base).as_posix()
+    return p.as_posix()
 
 
 def _default_tags() -> dict[str, str]:
@@ -351,6 +455,7 @@ def stage_run(
     created = _retry(lambda: client.create_run(exp_id, tags=_default_tags(),
                                                   run_name=run_name or stage))
     run = StageRun(client, created.info.run_id, exp_id, stage, uri)
+    run.parent_run_id = all_tags.get("mlflow.parentRunId")
     status = "FAILED"
     try:
         run.set_tags(all_tags)
