@@ -208,11 +208,10 @@ stages:
           cache: false
       - reports/metrics/train_pinn.json:
           cache: false
+      - reports/plots/pinn_loss.csv:
+          cache: false
     metrics:
       - reports/headline/train_pinn.json:
-          cache: false
-    plots:
-      - reports/plots/pinn_loss.csv:
           cache: false
   train_gmr:
     cmd: python stages/train_baselines.py --model gmr --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
@@ -303,7 +302,6 @@ stages:
       - models/baselines/standard_nn
       - reports/metrics/train_standard_nn.json:
           cache: false
-    plots:
       - reports/plots/standard_nn_loss.csv:
           cache: false
     metrics:
@@ -354,7 +352,6 @@ stages:
       - models/baselines/physics_free
       - reports/metrics/train_physics_free.json:
           cache: false
-    plots:
       - reports/plots/physics_free_loss.csv:
           cache: false
     metrics:
@@ -434,11 +431,10 @@ stages:
       - models/forecaster
       - reports/metrics/train_forecaster.json:
           cache: false
+      - reports/plots/forecaster_loss.csv:
+          cache: false
     metrics:
       - reports/headline/train_forecaster.json:
-          cache: false
-    plots:
-      - reports/plots/forecaster_loss.csv:
           cache: false
   train_forecaster_plan:
     cmd: python stages/train_forecaster.py --params params.yaml --data-dir data/processed --out-dir models/forecaster_plan --reports-dir reports --plan
@@ -477,11 +473,10 @@ stages:
       - models/forecaster_plan
       - reports/metrics/train_forecaster_plan.json:
           cache: false
+      - reports/plots/forecaster_plan_loss.csv:
+          cache: false
     metrics:
       - reports/headline/train_forecaster_plan.json:
-          cache: false
-    plots:
-      - reports/plots/forecaster_plan_loss.csv:
           cache: false
   evaluate:
     cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
@@ -582,13 +577,12 @@ stages:
           cache: false
       - reports/metrics/evaluate.json:
           cache: false
-    metrics:
-      - reports/headline/evaluate.json:
-          cache: false
-    plots:
       - reports/plots/calibration.csv:
           cache: false
       - reports/plots/error_vs_horizon.csv:
+          cache: false
+    metrics:
+      - reports/headline/evaluate.json:
           cache: false
   forecast:
     cmd: python stages/forecast.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
@@ -638,13 +632,12 @@ stages:
           cache: false
       - reports/metrics/forecast.json:
           cache: false
-    metrics:
-      - reports/headline/forecast.json:
-          cache: false
-    plots:
       - reports/plots/forecast_error_vs_horizon.csv:
           cache: false
       - reports/plots/forecast_error_vs_horizon_ood.csv:
+          cache: false
+    metrics:
+      - reports/headline/forecast.json:
           cache: false
   encounters:
     cmd: python stages/encounters.py --params params.yaml --out-dir data/encounters --metrics reports/metrics/encounters.json

@@ -9,7 +9,10 @@ CRPS of the position at 5 s).
 
 Serve a champion with
 `mlflow models serve -m models:/uam-pinn-ensemble@champion --env-manager local -h 127.0.0.1`
-(or `models:/uam-pinn-forecaster@champion`).
+(or `models:/uam-pinn-forecaster@champion`). A logged model carries the package's source and
+pinned requirements, so `--env-manager virtualenv` also serves it, in a fresh environment built
+from those pins (minutes the first time). Each newly logged model has its deciding test metric
+linked to it (the model's page in MLflow; `mlflow.get_logged_model(model_id).metrics`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from uam_pinn.data.schema import STATES
 from uam_pinn.data.validate import open_segments
 from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
-from uam_pinn.pipeline import tracking
+from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.serving import forecasts
@@ -72,37 +75,49 @@ def main(argv: list[str] | None = None) -> int:
             decision = {"registered_version": None, "promoted": False,
                         "reason": "MLflow tracking unreachable; model not registered"}
         else:
-            # The same files are registered once: a rerun reuses their version.
+            # The same files are registered once: a rerun reuses their version. Both models
+            # are logged before any metric goes to this run (MLflow copies a run's metrics
+            # onto each model logged in it later), then each gets its deciding test metric.
             uri = None
             if serving.find_version(run.tracking_uri, digest) is None:
                 uri = serving.log_ensemble(run.run_id, run.tracking_uri, args.model_dir, examples)
+            f_uri = None if forecaster is None else _log_forecaster(run, forecaster)
+            serving.link_metrics(run.tracking_uri, run.run_id, uri,
+                                 {serving.DECIDING_METRIC: score})
+            if forecaster is not None:
+                serving.link_metrics(run.tracking_uri, run.run_id, f_uri,
+                                     {serving.FORECASTER.metric: forecaster["score"]})
             decision = serving.register_and_promote(uri, run.tracking_uri, score, run.run_id,
                                                     digest)
-            run.log_metrics({"registered_version": decision["registered_version"],
-                             "promoted": float(decision["promoted"])})
             if forecaster is not None:
-                decision["forecaster"] = _register_forecaster(run, forecaster)
+                decision["forecaster"] = _register_forecaster(run, forecaster, f_uri)
     if forecaster is not None and "forecaster" not in decision:
         decision["forecaster"] = {"registered_version": None, "promoted": False,
                                   "reason": decision["reason"]}
     io.write_json(args.out, decision)
+    # --out is reports/metrics/register.json: its headline goes to reports/headline
+    headline.write_headline(args.out.parents[1], "register", decision, run)
     print(f"{serving.REGISTERED_NAME}: {decision['reason']}")
     if forecaster is not None:
         print(f"{serving.FORECASTER.name}: {decision['forecaster']['reason']}")
     return 0
 
 
-def _register_forecaster(run, forecaster: dict) -> dict:
-    """Log (once per set of files) and register the forecaster; its champion decision."""
+def _log_forecaster(run, forecaster: dict) -> str | None:
+    """Log the forecaster once per set of files: its models:/ URI, None when registered."""
+    if serving.find_version(run.tracking_uri, forecaster["digest"],
+                            serving.FORECASTER) is not None:
+        return None
+    return forecasts.log_forecaster(run.run_id, run.tracking_uri, forecaster["dir"],
+                                    forecaster["example"])
+
+
+def _register_forecaster(run, forecaster: dict, uri: str | None) -> dict:
+    """Register the forecaster logged as ``uri`` (None: its files are registered already);
+    its champion decision."""
     kind = serving.FORECASTER
-    uri = None
-    if serving.find_version(run.tracking_uri, forecaster["digest"], kind) is None:
-        uri = forecasts.log_forecaster(run.run_id, run.tracking_uri, forecaster["dir"],
-                                     forecaster["example"])
     decision = serving.register_and_promote(uri, run.tracking_uri, forecaster["score"],
                                             run.run_id, forecaster["digest"], kind=kind)
-    run.log_metrics({"forecaster_registered_version": decision["registered_version"],
-                     "forecaster_promoted": float(decision["promoted"])})
     return decision
 
 

@@ -147,11 +147,12 @@ def output_md5s(root: Path) -> dict[str, str | None]:
 
 
 def metrics_jsons(root: Path, dvc_yaml: dict[str, Any]) -> dict[str, Any]:
-    """Every JSON metrics file declared in dvc.yaml, parsed (None where missing)."""
+    """Every metrics JSON of dvc.yaml, parsed (None where missing): the declared headline files
+    (``metrics:``) and the detailed ``reports/metrics/*.json`` outputs."""
     out: dict[str, Any] = {}
     for stage in dvc_yaml["stages"].values():
-        for rel in _entries(stage.get("metrics")):
-            if rel.endswith(".json"):
+        for rel in _entries(stage.get("metrics")) + _entries(stage.get("outs")):
+            if rel.endswith(".json") and rel.startswith(("reports/metrics/", "reports/headline/")):
                 p = root / rel
                 out[rel] = json.loads(p.read_text()) if p.is_file() else None
     return out

@@ -682,18 +682,19 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     # (and does not promote it over an equal score). register.json must then differ only in
     # those registry fields (of the ensemble and of the forecaster); everything else it records
     # (the scores, the metrics) must match.
-    reg = "reports/metrics/register.json"
-    if f"{reg}: differs and holds no timing value" in problems:
-        registry = {"registered_version", "promoted", "previous_champion", "champion_score",
-                    "reason"}
-        ref, got = json.loads(snap["text"][reg]), json.loads((root / reg).read_text())
+    registry = {"registered_version", "promoted", "previous_champion", "champion_score",
+                "reason", "champion_version", "is_champion"}
 
-        def _scores(decision: dict) -> dict:  # the ensemble's and the forecaster's
-            return {k: (_scores(v) if isinstance(v, dict) else v)
-                    for k, v in decision.items() if k not in registry}
+    def _scores(decision: dict) -> dict:  # the ensemble's and the forecaster's
+        return {k: (_scores(v) if isinstance(v, dict) else v)
+                for k, v in decision.items() if k not in registry}
 
-        if _scores(ref) == _scores(got):
-            problems.remove(f"{reg}: differs and holds no timing value")
+    # register.json and its headline (reports/headline/register.json, the same fields nested)
+    for reg in ("reports/metrics/register.json", "reports/headline/register.json"):
+        if f"{reg}: differs and holds no timing value" in problems:
+            ref, got = json.loads(snap["text"][reg]), json.loads((root / reg).read_text())
+            if _scores(ref) == _scores(got):
+                problems.remove(f"{reg}: differs and holds no timing value")
     assert not problems, (f"seed {seed}: after the kills, outputs differ from the clean run:\n"
                           + "\n".join(problems))
     assert dvc_status(root, env) == {}

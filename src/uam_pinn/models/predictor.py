@@ -17,7 +17,6 @@ Every model folder holds ``config.json`` whose ``format`` names its kind;
 from __future__ import annotations
 
 import copy
-
 import json
 from abc import ABC, abstractmethod
 from dataclasses import dataclass

@@ -27,7 +27,12 @@ import numpy as np
 import pandas as pd
 
 from uam_pinn.data.schema import PLAN, STATES
-from uam_pinn.serving.registry import FORECASTER, OUTPUT_KINDS, PIP_REQUIREMENTS, check_states
+from uam_pinn.serving.registry import (
+    FORECASTER,
+    OUTPUT_KINDS,
+    check_states,
+    model_environment,
+)
 
 HISTORY = "history"
 TIME = "t"
@@ -149,9 +154,10 @@ def answer_frame(result, ids: list) -> pd.DataFrame:
 
 def log_forecaster(run_id: str, tracking_uri: str, model_dir: Path, example: pd.DataFrame
                    ) -> str:
-    """Log the forecaster folder ``model_dir`` as a pyfunc model (``forecaster``) in run
-    ``run_id``, with an example history table and the ``horizons_s``/``seed`` params in its
-    signature; returns its ``models:/`` URI."""
+    """Log the forecaster folder ``model_dir`` as a self-contained pyfunc model
+    (``forecaster``; ``registry.model_environment``) in run ``run_id``, with an example history
+    table and the ``horizons_s``/``seed`` params in its signature; returns its
+    ``models:/<model_id>`` URI (``registry.link_metrics`` links its scores)."""
     import mlflow
     from mlflow.models import ModelSignature
     from mlflow.types.schema import ColSpec, ParamSchema, ParamSpec, Schema
@@ -169,5 +175,5 @@ def log_forecaster(run_id: str, tracking_uri: str, model_dir: Path, example: pd.
             name="forecaster", python_model=str(FORECASTER.code),
             artifacts={"model_dir": str(model_dir)},
             signature=ModelSignature(inputs=inputs, outputs=outputs, params=params),
-            input_example=example, pip_requirements=list(PIP_REQUIREMENTS))
+            input_example=example, **model_environment())
     return info.model_uri

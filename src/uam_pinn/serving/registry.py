@@ -11,6 +11,12 @@ and ``<s>_sigma_combined`` of the state ``horizon_steps`` x 5 ms later (Eqs. 11 
 The model folder (safetensors + config.json) travels as an artifact; normalisation is inside.
 The model's code is ``uam_pinn.serving.pyfunc_model``, logged from code: loading runs that file, never
 unpickles an object.
+A logged model is self-contained (``model_environment``): it carries the package's source
+(``code_paths``: ``code/uam_pinn``, put first on ``sys.path`` when MLflow loads it) and pins what
+that code imports on its load and predict path to the versions in ``requirements.lock``, so
+MLflow's scoring server can build its environment (``--env-manager virtualenv``) without
+uam-pinn installed. ``link_metrics`` links a logged model's deciding test metric to it (MLflow 3
+``LoggedModel``: shown on its page, ``mlflow.get_logged_model(model_id).metrics``).
 Bad input (missing columns, wrong row length, non-numeric, NaN/inf, no rows) raises
 ``MlflowException`` with INVALID_PARAMETER_VALUE, which the scoring server answers with HTTP 400
 and the message. Columns the signature does not name are dropped by MLflow's schema
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import re
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -43,8 +50,18 @@ MODEL_CODE = Path(__file__).with_name("pyfunc_model.py")
 #: Version tag holding ``model_digest`` of the registered folder: the same files are never
 #: registered twice.
 DIGEST_TAG = "model_sha256"
-#: What a served model's environment needs (the package itself brings the rest).
-PIP_REQUIREMENTS = ("uam-pinn", "torch", "safetensors", "pandas", "numpy", "mlflow")
+#: The package's source folder, shipped with every logged model (``code_paths``).
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
+#: Exact versions of every dependency (the repository's lock file, beside ``src/``).
+LOCK_FILE = PACKAGE_DIR.parents[1] / "requirements.lock"
+#: The distributions the package's code imports while a logged model (either kind) loads and
+#: predicts: found by recording the imports made from ``uam_pinn.*`` and the model's code file
+#: during ``mlflow.pyfunc.load_model`` + ``predict`` in a fresh process (scipy: ``models.gmr``,
+#: imported by ``models.loading``); tests/integration/test_model_environment.py repeats that
+#: recording. Their own dependencies come with them.
+SERVING_DISTRIBUTIONS = ("mlflow", "torch", "numpy", "pandas", "scipy", "safetensors")
+#: Pinned to the installed version (the one that writes the MLmodel), not the lock's.
+_INSTALLED = ("mlflow", "mlflow-skinny")
 OUTPUT_KINDS = ("mean", "sigma_epistemic", "sigma_aleatoric", "sigma_combined")
 OUTPUT_COLUMNS = tuple(f"{s}_{k}" for s in STATES for k in OUTPUT_KINDS)
 
@@ -128,6 +145,57 @@ def find_version(tracking_uri: str, digest: str, kind: ModelKind = ENSEMBLE) -> 
     return min((int(v.version) for v in found), default=None)
 
 
+def _canonical(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def pip_requirements(lock: Path = LOCK_FILE) -> list[str]:
+    """``name==version`` of each of ``SERVING_DISTRIBUTIONS``: the version in ``lock``
+    (``requirements.lock``; without one, as in an installed wheel, the installed version);
+    MLflow at the installed version, which writes the model's MLmodel."""
+    from importlib.metadata import version
+
+    pins: dict[str, str] = {}
+    if lock.is_file():
+        for line in lock.read_text(encoding="utf-8").splitlines():
+            name, sep, ver = line.split("#", 1)[0].strip().partition("==")
+            if sep:
+                pins[_canonical(name)] = ver.strip()
+    out = []
+    for dist in SERVING_DISTRIBUTIONS:
+        ver = version(dist) if dist in _INSTALLED else pins.get(_canonical(dist)) or version(dist)
+        out.append(f"{dist}=={ver}")
+    return out
+
+
+def model_environment() -> dict[str, Any]:
+    """The ``log_model`` arguments that make a logged model self-contained: the package's
+    source as its code path and the pinned requirements of its load and predict path."""
+    return {"code_paths": [str(PACKAGE_DIR)], "pip_requirements": pip_requirements()}
+
+
+def link_metrics(tracking_uri: str, run_id: str, model_uri: str | None,
+                 metrics: dict[str, float]) -> dict[str, float]:
+    """Log ``metrics`` in run ``run_id`` linked to the logged model ``model_uri``
+    (``models:/<model_id>``, as ``log_ensemble`` returns it; None: nothing logged) (MLflow 3:
+    ``LoggedModel.metrics``, the model's page). Non-finite values (a score that was missing)
+    are left out. Returns what was logged.
+
+    Log every model of a run before linking metrics: MLflow copies the run's metrics (of the
+    same step) onto each model logged in it afterwards, so a second model would show the
+    first one's score."""
+    from mlflow.tracking import MlflowClient
+
+    if model_uri is None:
+        return {}
+    model_id = model_uri.removeprefix("models:/")
+    finite = {k: float(v) for k, v in metrics.items() if v is not None and np.isfinite(v)}
+    client = MlflowClient(tracking_uri)
+    for key, value in finite.items():
+        client.log_metric(run_id, key, value, model_id=model_id)
+    return finite
+
+
 def signature_and_example(example_states: np.ndarray):
     from mlflow.models import infer_signature
 
@@ -138,7 +206,8 @@ def signature_and_example(example_states: np.ndarray):
 
 def log_ensemble(run_id: str, tracking_uri: str, model_dir: Path,
                  example_states: np.ndarray) -> str:
-    """Log ``model_dir`` as a pyfunc model in run ``run_id``; returns its ``models:/`` URI."""
+    """Log ``model_dir`` as a self-contained pyfunc model (``model_environment``) in run
+    ``run_id``; returns its ``models:/<model_id>`` URI (``link_metrics`` links its scores)."""
     import mlflow
 
     mlflow.set_tracking_uri(tracking_uri)
@@ -147,7 +216,7 @@ def log_ensemble(run_id: str, tracking_uri: str, model_dir: Path,
         info = mlflow.pyfunc.log_model(
             name="model", python_model=str(MODEL_CODE),
             artifacts={"model_dir": str(model_dir)}, signature=signature,
-            input_example=example, pip_requirements=list(PIP_REQUIREMENTS))
+            input_example=example, **model_environment())
     return info.model_uri
 
 
@@ -292,6 +361,10 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
                 "score": score if np.isfinite(score) else None,
                 "champion_score": None if champ_version is None else champ_score,
                 "metric": metric, "reason": reason, "test_data_md5": data_digest}
+    # What models:/<name>@champion serves after this decision, and whether that is this version.
+    now = version if promote or champ_version == version else champ_version
+    decision["champion_version"] = None if now is None else int(now)
+    decision["is_champion"] = now == version
     if existing is None:
         client.set_model_version_tag(name, version, "champion_decision", reason)
     client.set_tag(run_id, "champion_decision" if kind == ENSEMBLE
