@@ -40,7 +40,11 @@ TIMING_KEYS = frozenset({"wall_time_s", "fit_time_s", "predict_time_s", "predict
                          "member_samples_per_s",
                          # forecast / conflict / encounters / train_forecaster wall clocks:
                          # "seconds" holds per-model or per-part timings beneath it
-                         "seconds", "tune_seconds", "train_s", "sequences_per_s"})
+                         "seconds", "tune_seconds", "train_s", "sequences_per_s",
+                         # the report's headline claim counts include the "competitive
+                         # computation time" claim, decided on predict times (TIMING_ROW);
+                         # REPORT.md's claims table still guards every other verdict
+                         "claims_holds", "claims_does_not_hold", "claims_not_measured"})
 #: Table columns (CSV header / Markdown header cell) holding those timings: Table 3's
 #: "predict time (us/sample)", REPORT.md's "wall time (s)" and "predict us/sample".
 TIMING_COLUMN = re.compile(r"(\btime \((s|us/sample)\)|\bpredict us/sample)$")
@@ -695,6 +699,19 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
             ref, got = json.loads(snap["text"][reg]), json.loads((root / reg).read_text())
             if _scores(ref) == _scores(got):
                 problems.remove(f"{reg}: differs and holds no timing value")
+    # REPORT.md names the registered versions (its "Registered models" section): the same
+    # registry state, so only that section may differ besides the timing columns.
+    report = "reports/REPORT.md"
+    flagged = [p for p in problems if p.startswith(f"{report}: ")]
+    if flagged:
+        def _no_registry(text: str) -> str:
+            head, sep, rest = text.partition("## Registered models")
+            return head + (rest[rest.find("\n## "):] if sep else "")
+
+        stripped = root.parent / f"{root.name}_REPORT_no_registry.md"
+        stripped.write_text(_no_registry((root / report).read_text()))
+        if _equal_up_to_timing(report, _no_registry(snap["text"][report]), stripped) is None:
+            problems.remove(flagged[0])
     assert not problems, (f"seed {seed}: after the kills, outputs differ from the clean run:\n"
                           + "\n".join(problems))
     assert dvc_status(root, env) == {}

@@ -413,13 +413,18 @@ def test_mlflow_run_logged(base: StageResult) -> None:
     assert params["simulate.run_duration_s"] == str(base.params["simulate"]["run_duration_s"])
     assert params["base.seed"] == str(base.params["base"]["seed"])
     assert json.loads(params["simulate.wind.mean_speed_kt"]) == [0.0, 15.0]
+    # The run's metrics are the stage's headline (grouped with "/"), the same numbers as
+    # reports/headline/simulate.json and the detailed file; the detailed file is an artifact.
     metrics = base.metrics()
-    assert set(metrics) <= set(run.data.metrics)
-    for k, v in metrics.items():
-        assert run.data.metrics[k] == pytest.approx(v), k
+    headline = json.loads((base.reports / "headline" / "simulate.json").read_text())
+    assert set(run.data.metrics) == {f"simulate/{k}" for k in headline}
+    for k, v in headline.items():
+        assert run.data.metrics[f"simulate/{k}"] == pytest.approx(metrics[k]) == pytest.approx(v)
     assert run.data.tags.get("dvc_stage") == "simulate"
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "fig02_profiles.png" in artifacts
+    assert "metrics/simulate.json" in {a.path for a in client.list_artifacts(run.info.run_id,
+                                                                           "metrics")}
 
 
 # --------------------------------------------------------------------------- CLI errors
