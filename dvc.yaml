@@ -506,6 +506,7 @@ stages:
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/data/validate.py
       - src/uam_pinn/reporting/evaluation.py
+      - src/uam_pinn/reporting/paper.py
       - src/uam_pinn/reporting/figures.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
@@ -757,8 +758,12 @@ stages:
     deps:
       - stages/report.py
       - src/uam_pinn/reporting/report.py
+      - src/uam_pinn/reporting/paper.py
       - src/uam_pinn/reporting/forecast_tables.py
       - src/uam_pinn/reporting/conflict.py
+      - src/uam_pinn/evaluation/bootstrap.py
+      - src/uam_pinn/evaluation/segment_intervals.py
+      - src/uam_pinn/evaluation/verdicts.py
       - src/uam_pinn/reporting/forecast_tables.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
@@ -776,6 +781,7 @@ stages:
       - reports/metrics/encounters.json
       - reports/metrics/register.json
       - reports/tables/table1.json
+      - reports/tables/extra_physics_seeds.json
     outs:
       - reports/REPORT.md:
           cache: false

@@ -380,3 +380,33 @@ def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_pat
     table = [line for line in md.splitlines() if line.startswith("| ")]
     assert len(table) == 1 + len(rows)  # header + one line per variant
     assert "not built" in md and "commit" in md
+
+
+def test_physics_seeds_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:
+    """benchmarks/physics_seeds.py trains the paper's two 50-segment Table 1 rows with two
+    training seeds on the smoke data; the seeds give different models, the file carries the
+    per-segment errors the report's claim pools, and two seeds can never read 'holds'."""
+    from uam_pinn.reporting import report
+
+    root = smoke["root"]
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "physics_seeds.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--tiny", "--seeds", "2", "--params", str(root / "params.yaml"),
+         "--data-dir", str(root / "data" / "processed"), "--models-dir", str(root / "models"),
+         "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((tmp_path / "extra_physics_seeds.json").read_text())
+    assert [r["name"] for r in doc["rows"]] == ["t1-initial", "t1-paper-2"]
+    for row in doc["rows"]:
+        assert row["n_segments"] == 50 and row["nodes"] == [64, 64]
+        assert row["seeds"][1] - row["seeds"][0] == 1000
+        assert len(row["per_segment"]["pinn"]) == len(row["per_segment"]["physics_free"]) == 2
+        assert row["mse_n"]["pinn"][0] != row["mse_n"]["pinn"][1]  # the seed changes the model
+    found = report.limited_data_verdicts(doc)
+    assert len(found) == 2 and all(v.label != report.HOLDS for _, _, v in found)
+    md = (tmp_path / "extra_physics_seeds.md").read_text()
+    assert md.count("| t1-") == 2 and "commit" in md
+    bad = subprocess.run([sys.executable, str(script), "--seeds", "0", "--out-dir", str(tmp_path / "x")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--seeds 0: must be at least 1" in bad.stderr
+    assert not (tmp_path / "x").exists()

@@ -34,13 +34,29 @@ def _unc(nll: float, epistemic: bool = True) -> dict[str, Any]:
     return {k: dict(one) for k in kinds}
 
 
+N_SEG = 40
+
+
+def _segs(mse: float, seeds: int = 1, mae: float | None = None) -> list[dict[str, Any]]:
+    """Per-segment test errors (``onestep.segment_errors``) around a pooled mse_n, one summary
+    per training seed; 10 pairs per segment, a +-5 % spread over segments."""
+    mae = 0.8 * math.sqrt(mse) if mae is None else mae
+    out = []
+    for k in range(seeds):
+        wobble = [1.0 + 0.05 * math.sin(1.7 * i + k) for i in range(N_SEG)]
+        out.append({"segment_id": list(range(N_SEG)), "n": [10] * N_SEG,
+                    "se_n": [mse * w for w in wobble], "ae_n": [mae * w for w in wobble]})
+    return out
+
+
 def _model(mse: float, us: float, pos_ft: float, prob: bool, epistemic: bool = True) -> dict:
     rollout = {"position_error_ft_median": {h: 1.5 * (i + 1) for i, h in enumerate(HORIZONS)},
                "position_error_ft_mean": {h: 2.0 * (i + 1) for i, h in enumerate(HORIZONS)},
                "diverged": 0}
     d: dict[str, Any] = {"predict_time_s": us * 0.08, "predict_us_per_sample": us,
                          "point": _point(mse, pos_ft), "rollout": rollout,
-                         "physics": {"rms_trans": 0.03, "rms_rot": 0.04}}
+                         "physics": {"rms_trans": 0.03, "rms_rot": 0.04},
+                         "per_segment": _segs(mse, 3)}
     if prob:
         d["uncertainty"] = _unc(-1.2, epistemic)
         d["sigma_by_regime"] = {"hover": 0.1, "transition": 0.3, "cruise": 0.2}
@@ -60,7 +76,7 @@ def _split() -> dict[str, Any]:
 
 
 def make_metrics() -> dict[str, dict]:
-    """Numbers for which every claim holds."""
+    """Numbers for which every claim holds (3 training seeds of each trained model)."""
     return {
         "evaluate": {"config": {"target": "delta", "horizon_steps": 1, "dt_s": 0.005, "stride": 10,
                                 "members": 50, "lambda": 1.0,
@@ -80,6 +96,11 @@ def make_metrics() -> dict[str, dict]:
                             {"name": "optimal", "n_segments": 1000, "epochs": 100, "lr": 0.005,
                              "members": 50, "lambda": 1.0, "ITL": 0.56, "FTL": 0.29,
                              "test_mse_n": 0.001}]},
+        "physics_seeds": {"rows": [
+            {"name": name, "n_segments": 50, "lr": lr, "seed_differences": [-0.01] * 3,
+             "per_segment": {"pinn": _segs(0.01, 3), "physics_free": _segs(0.02, 3),
+                             "persistence": _segs(0.5), "constant_velocity": _segs(0.3)}}
+            for name, lr in (("t1-initial", 0.001), ("t1-paper-2", 0.005))]},
     }
 
 
@@ -104,39 +125,43 @@ def _swap_regimes(m: dict) -> None:
     s["hover"], s["transition"] = s["transition"], s["hover"]
 
 
-def _swap_table1(m: dict) -> None:
-    r = m["table1"]["rows"][0]
-    r["test_mse_n"], r["physics_free_test_mse_n"] = r["physics_free_test_mse_n"], r["test_mse_n"]
+def _swap_seeds(m: dict, row: int = 0) -> None:
+    per = m["physics_seeds"]["rows"][row]["per_segment"]
+    per["pinn"], per["physics_free"] = per["physics_free"], per["pinn"]
+
+
+def _set(m: dict, model: str, mse: float, seeds: int = 3, mae: float | None = None) -> None:
+    _models(m)[model]["per_segment"] = _segs(mse, seeds, mae)
 
 
 FLIPS: dict[str, list[Callable[[dict], None]]] = {
-    "beats_all": [lambda m: _swap(m, "pinn", "standard_nn", "point"),
-                  lambda m: _swap(m, "pinn", "gmr", "point"),
-                  lambda m: _models(m)["pinn"]["point"].update(mae_n=1.0),
-                  lambda m: _models(m)["gmr"]["point"].update(mse_n=0.001),  # PINN beats NN only
-                  lambda m: _models(m)["standard_nn"]["point"].update(rmse_n=0.01)],  # GMR only
-    "order_nn": [lambda m: _swap(m, "pinn", "standard_nn", "point", "mse_n"),
-                 lambda m: _models(m)["standard_nn"]["point"].update(mse_n=0.009)],
-    "two_orders_gmr": [lambda m: _swap(m, "pinn", "gmr", "point", "mse_n"),
-                       lambda m: _models(m)["gmr"]["point"].update(mse_n=0.04)],
+    "beats_all": [lambda m: _swap(m, "pinn", "standard_nn", "per_segment"),
+                  lambda m: _swap(m, "pinn", "gmr", "per_segment"),
+                  lambda m: _set(m, "pinn", 0.001234, mae=1.0),  # worse on mae_n only
+                  lambda m: _set(m, "gmr", 0.001),  # PINN beats NN only
+                  lambda m: _set(m, "standard_nn", 0.0001)],  # PINN beats GMR only
+    "order_nn": [lambda m: _swap(m, "pinn", "standard_nn", "per_segment"),
+                 lambda m: _set(m, "standard_nn", 0.009)],
+    "two_orders_gmr": [lambda m: _swap(m, "pinn", "gmr", "per_segment"),
+                       lambda m: _set(m, "gmr", 0.04)],
     "bands_widen": [_swap_regimes, lambda m: _models(m)["pinn"].update(sigma_accel_ratio=1 / 1.5),
                     lambda m: _models(m)["pinn"]["sigma_by_regime"].update(cruise=0.4)],
-    "limited_data": [_swap_table1],
-    "physics_default": [lambda m: _swap(m, "pinn", "physics_free", "point", "mse_n"),
-                        lambda m: _models(m)["physics_free"]["point"].update(mse_n=0.001234)],  # tie
+    "limited_data": [_swap_seeds, lambda m: _swap_seeds(m, 1)],  # either row against suffices
+    "physics_default": [lambda m: _swap(m, "pinn", "physics_free", "per_segment")],
     "compute_time": [lambda m: _models(m)["pinn"].update(predict_us_per_sample=60.0)],
 }
 
 MISSING: dict[str, list[Callable[[dict], None]]] = {
-    "beats_all": [lambda m: _models(m).pop("gmr"), lambda m: _models(m)["pinn"]["point"].pop("rmse_n")],
+    "beats_all": [lambda m: _models(m).pop("gmr"), lambda m: _models(m)["pinn"].pop("per_segment"),
+                  lambda m: _models(m)["persistence"].pop("per_segment")],
     "order_nn": [lambda m: _models(m).pop("standard_nn"),
-                 lambda m: _models(m)["pinn"]["point"].update(mse_n=float("nan"))],
-    "two_orders_gmr": [lambda m: _models(m)["gmr"].pop("point")],
+                 lambda m: _models(m)["pinn"]["per_segment"][0].pop("se_n")],
+    "two_orders_gmr": [lambda m: _models(m)["gmr"].pop("per_segment")],
     "bands_widen": [lambda m: _models(m)["pinn"].pop("sigma_by_regime"),
                     lambda m: _models(m)["pinn"].pop("sigma_accel_ratio")],
-    "limited_data": [lambda m: m.pop("table1"),
-                     lambda m: m["table1"]["rows"][0].pop("physics_free_test_mse_n"),
-                     lambda m: m["table1"]["rows"][0].update(n_segments=100)],
+    "limited_data": [lambda m: m.pop("physics_seeds"),
+                     lambda m: m["physics_seeds"]["rows"][0]["per_segment"].pop("physics_free"),
+                     lambda m: [r.update(n_segments=100) for r in m["physics_seeds"]["rows"]]],
     "physics_default": [lambda m: _models(m).pop("physics_free")],
     "compute_time": [lambda m: _models(m)["standard_nn"].pop("predict_us_per_sample"),
                      lambda m: m.pop("evaluate")],
@@ -170,25 +195,66 @@ def test_claim_not_measured_without_inputs(key: str, i: int) -> None:
     assert claim(key).evaluate(m)[1] == report.UNMEASURED
 
 
-def test_limited_data_not_measured_names_table1() -> None:
+def test_limited_data_not_measured_names_the_seeds_benchmark() -> None:
     m = make_metrics()
-    m.pop("table1")
-    assert "reports/tables/table1.md" in claim("limited_data").evaluate(m)[0]
+    m.pop("physics_seeds")
+    assert "benchmarks/physics_seeds.py" in claim("limited_data").evaluate(m)[0]
 
 
-@pytest.mark.parametrize("nn_mse,verdict", [(0.01, report.HOLDS), (0.0099, report.FAILS)])
+#: Claims about the trained models that compare models on intervals (the seed rule applies).
+SEEDED = ("beats_all", "order_nn", "two_orders_gmr", "physics_default", "bands_widen")
+
+
+@pytest.mark.parametrize("key", SEEDED)
+def test_one_training_seed_is_inconclusive_even_when_the_numbers_favour_the_pinn(key: str) -> None:
+    m = make_metrics()
+    for name, d in _models(m).items():
+        d["per_segment"] = d["per_segment"][:1]
+    measurement, verdict = claim(key).evaluate(m)
+    assert verdict == report.INCONCLUSIVE, measurement
+    assert "1 seed" in measurement or "needs >= 3" in measurement
+
+
+def test_limited_data_with_two_seeds_is_inconclusive() -> None:
+    m = make_metrics()
+    for r in m["physics_seeds"]["rows"]:
+        r["per_segment"]["pinn"] = r["per_segment"]["pinn"][:2]
+    assert claim("limited_data").evaluate(m)[1] == report.INCONCLUSIVE
+
+
+def test_a_tie_is_inconclusive_not_a_failure() -> None:
+    m = make_metrics()
+    _models(m)["physics_free"]["per_segment"] = copy.deepcopy(_models(m)["pinn"]["per_segment"])
+    assert claim("physics_default").evaluate(m)[1] == report.INCONCLUSIVE
+
+
+def test_a_model_that_beats_the_other_but_not_the_naive_baselines_is_inconclusive() -> None:
+    m = make_metrics()
+    _set(m, "persistence", 0.0001, seeds=1)
+    measurement, verdict = claim("physics_default").evaluate(m)
+    assert verdict == report.INCONCLUSIVE and "naive" in measurement, measurement
+
+
+def test_one_row_holding_and_one_inconclusive_reads_inconclusive() -> None:
+    m = make_metrics()
+    per = m["physics_seeds"]["rows"][1]["per_segment"]
+    per["physics_free"] = copy.deepcopy(per["pinn"])
+    assert claim("limited_data").evaluate(m)[1] == report.INCONCLUSIVE
+
+
+@pytest.mark.parametrize("nn_mse,verdict", [(0.0101, report.HOLDS), (0.0099, report.FAILS)])
 def test_order_nn_threshold_is_ten(nn_mse: float, verdict: str) -> None:
-    m = make_metrics()
-    _models(m)["pinn"]["point"]["mse_n"] = 0.001
-    _models(m)["standard_nn"]["point"]["mse_n"] = nn_mse
+    m = make_metrics()  # the same +-5 % pattern for both: the ratio interval is a point
+    _set(m, "pinn", 0.001)
+    _set(m, "standard_nn", nn_mse)
     assert claim("order_nn").evaluate(m)[1] == verdict
 
 
-@pytest.mark.parametrize("gmr_mse,verdict", [(0.05, report.HOLDS), (0.0499, report.FAILS)])
+@pytest.mark.parametrize("gmr_mse,verdict", [(0.0501, report.HOLDS), (0.0499, report.FAILS)])
 def test_two_orders_threshold_is_fifty(gmr_mse: float, verdict: str) -> None:
     m = make_metrics()
-    _models(m)["pinn"]["point"]["mse_n"] = 0.001
-    _models(m)["gmr"]["point"]["mse_n"] = gmr_mse
+    _set(m, "pinn", 0.001)
+    _set(m, "gmr", gmr_mse)
     assert claim("two_orders_gmr").evaluate(m)[1] == verdict
 
 
@@ -252,7 +318,7 @@ def test_claims_table_follows_the_numbers() -> None:
     m = make_metrics()
     rows = {r[0]: r[3] for r in _table_rows(_section(report.render(m), "Claims"))}
     assert rows["PINN MSE an order of magnitude below NN"] == "holds"
-    _swap(m, "pinn", "standard_nn", "point", "mse_n")
+    _swap(m, "pinn", "standard_nn", "per_segment")
     rows = {r[0]: r[3] for r in _table_rows(_section(report.render(m), "Claims"))}
     assert rows["PINN MSE an order of magnitude below NN"] == "does not hold"
     assert len(rows) == len(report.CLAIMS)
@@ -277,6 +343,7 @@ def test_paper_values_quoted_beside_ours() -> None:
 def test_missing_optional_inputs_do_not_crash() -> None:
     m = make_metrics()
     m.pop("table1")
+    m.pop("physics_seeds")
     m["evaluate"].pop("ood")
     text = report.render(m)
     assert "Table 1 sweep not run" in _section(text, "Table 1")
@@ -291,7 +358,9 @@ def _write_reports(root: Path, metrics: dict[str, dict]) -> None:
     (root / "figures").mkdir()
     (root / "tables").mkdir()
     for stem, obj in metrics.items():
-        dest = root / ("tables" if stem == "table1" else "metrics") / f"{stem}.json"
+        stem, folder = {"table1": ("table1", "tables"),
+                        "physics_seeds": ("extra_physics_seeds", "tables")}.get(stem, (stem, "metrics"))
+        dest = root / folder / f"{stem}.json"
         dest.write_text(json.dumps(obj))
     for name in ("fig08_pinn_loss.png", "fig02_profiles.png"):
         (root / "figures" / name).write_bytes(b"\x89PNG")

@@ -84,6 +84,23 @@ def point_metrics(mean: np.ndarray, truth: np.ndarray, half_range: np.ndarray) -
             "position_error_ft_rms": float(np.sqrt(np.mean(pos ** 2))), "per_state": per_state}
 
 
+def segment_errors(mean: np.ndarray, truth: np.ndarray, half_range: np.ndarray,
+                   segment_id: np.ndarray) -> dict:
+    """Per-segment one-step errors, normalised (error / half-range), for the paired bootstrap
+    over segments (``evaluation.segment_intervals``): for each segment, in order of first
+    appearance, its id, its number of pairs ``n``, and the mean over its pairs and the 12
+    states of the squared (``se_n``) and absolute (``ae_n``) normalised error. The pooled
+    ``mse_n`` of ``point_metrics`` is the ``n``-weighted mean of ``se_n``."""
+    err_n = (mean - truth) / half_range
+    ids, first, codes = np.unique(segment_id, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # segments in the order the pairs list them
+    n = np.bincount(codes, minlength=len(ids))
+    se = np.bincount(codes, weights=np.mean(err_n ** 2, axis=1), minlength=len(ids)) / n
+    ae = np.bincount(codes, weights=np.mean(np.abs(err_n), axis=1), minlength=len(ids)) / n
+    return {"segment_id": [int(i) for i in ids[order]], "n": [int(k) for k in n[order]],
+            "se_n": [float(v) for v in se[order]], "ae_n": [float(v) for v in ae[order]]}
+
+
 def physics_residual(s_t: np.ndarray, s_hat: np.ndarray, sdot_t: np.ndarray,
                      fm_next: np.ndarray, horizon_s: float, body: RigidBody,
                      deriv_std: np.ndarray) -> dict:
@@ -129,6 +146,8 @@ def evaluate_model(model: Predictor, pairs: EvalPairs, half_range: np.ndarray,
     out = {"predict_time_s": elapsed, "predict_us_per_sample": 1e6 * elapsed / len(pairs),
            "point": point_metrics(pred.mean, pairs.s_next_true, half_range),
            "point_measured": point_metrics(pred.mean, pairs.s_next, half_range),
+           "per_segment": segment_errors(pred.mean, pairs.s_next_true, half_range,
+                                         pairs.segment_id),
            "physics": physics_residual(pairs.s_t, pred.mean, pairs.sdot_t, pairs.fm_next,
                                        model.horizon_steps * dt_s, body, deriv_std)}
     if pred.probabilistic:

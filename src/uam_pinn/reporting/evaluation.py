@@ -16,6 +16,7 @@ from uam_pinn.evaluation import rollout
 from uam_pinn.evaluation.suite import MODEL_ORDER, SPLITS, EvalResult, EvalSettings
 from uam_pinn.models.predictor import Predictor
 from uam_pinn.reporting import figures
+from uam_pinn.reporting.paper import PAPER, TABLE3_SCALE
 
 
 def write_outputs(result: EvalResult, models: dict[str, Predictor], cfg: EvalSettings,
@@ -40,7 +41,8 @@ def _median_index(values: np.ndarray) -> int:
     return int(order[(len(order) - 1) // 2])
 
 
-def _table3_rows(split_res: dict) -> list[dict]:
+def _table3_rows(split_res: dict, paper: bool = False) -> list[dict]:
+    """Table 3 rows; with ``paper``, the paper's MSE / RMSE / MAE beside ours (test split)."""
     rows = []
     for name in MODEL_ORDER:
         m = split_res["models"].get(name)
@@ -52,6 +54,11 @@ def _table3_rows(split_res: dict) -> list[dict]:
                      "EoM residual RMS trans": m["physics"]["rms_trans"],
                      "EoM residual RMS rot": m["physics"]["rms_rot"],
                      "predict time (us/sample)": m["predict_us_per_sample"]})
+        if paper:
+            theirs = PAPER["table3"].get(name)
+            rows[-1]["paper MSE / RMSE / MAE"] = (
+                " / ".join(f"{theirs[k]:g}" for k in ("mse_n", "rmse_n", "mae_n"))
+                if theirs else "not in the paper")
     return rows
 
 
@@ -65,8 +72,10 @@ def write_tables(results: dict, tables: Path) -> None:
     for split in SPLITS:
         r = results[split]
         stem = "table3" if split == "test" else "extra_table3_ood"
-        save(stem, _table3_rows(r), f"One-step prediction, {split} split ({r['n_pairs']} pairs "
-             f"from {r['n_segments']} segments); normalised = error / training half-range.")
+        save(stem, _table3_rows(r, paper=split == "test"),
+             f"One-step prediction, {split} split ({r['n_pairs']} pairs from {r['n_segments']} "
+             "segments), scored against the truth; normalised = error / training half-range."
+             + (f" {TABLE3_SCALE}" if split == "test" else ""))
         unc, per_state, roll = [], [], []
         for name in MODEL_ORDER:
             m = r["models"].get(name)

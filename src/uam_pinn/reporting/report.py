@@ -5,7 +5,10 @@ Every number in the report comes from ``reports/metrics/*.json`` (and the option
 ``python -m uam_pinn.reporting.report --reports-dir reports`` rewrites it. The paper's own numbers are
 limited to :data:`PAPER`; values we do not have are written as "not available", never guessed.
 Each of the paper's claims (:data:`CLAIMS`) is checked against a stated threshold and gets one
-of the verdicts "holds", "does not hold" or "not measured".
+of the verdicts "holds", "does not hold", "inconclusive" or "not measured". Comparisons of two
+models follow the rules of ``evaluation.verdicts`` on paired bootstrap intervals over test
+segments (``evaluation.segment_intervals``): a trained model "beats" another only with the
+interval excluding zero, beating the best naive baseline too, and at least 3 training seeds.
 """
 
 from __future__ import annotations
@@ -21,30 +24,19 @@ from typing import Any, Callable, Sequence
 from tabulate import tabulate
 
 from uam_pinn import io
+from uam_pinn.evaluation import segment_intervals as si
+from uam_pinn.evaluation import verdicts
+from uam_pinn.evaluation.bootstrap import Interval
+from uam_pinn.reporting.paper import PAPER, TABLE3_SCALE  # noqa: F401 (re-exported)
 
-#: The paper's values (its Tables 1-3, quoted from the paper's text) and nothing else.
-PAPER: dict[str, Any] = {
-    "table1": {"t1-initial": (188.73, 7.29), "t1-paper-2": (97.72, 1.98),
-               "t1-paper-3": (189.38, 9.21), "t1-paper-4": (175.01, 4.02)},
-    "table2": {"optimizer": "Adam", "lr": 0.005, "epochs": 100, "n_segments": 1000,
-               "members": 50, "final_total_loss": 1.4851},
-    "table3": {"gmr": {"mse_n": 0.1525, "rmse_n": 0.3905, "mae_n": 0.3282},
-               "standard_nn": {"mse_n": 0.0330, "rmse_n": 0.1816, "mae_n": 0.1536},
-               "pinn": {"mse_n": 0.0005, "rmse_n": 0.0216, "mae_n": 0.0153}},
-}
-#: Why our one-step errors sit orders of magnitude below the paper's (Table 3).
-TABLE3_SCALE = ("The paper's values are on its own normalisation of GUAM data, with models "
-                "predicting the absolute next state; ours are 5 ms increments of our simulator's "
-                "data, min-max normalised over the training split, scored against the truth, so "
-                "every model sits near the sensor-noise floor and the scales differ by orders of "
-                "magnitude: compare the ranking, not the values.")
 NOT_AVAILABLE = "paper value not available to this project"
 MODELS = ("pinn", "physics_free", "standard_nn", "gmr", "persistence", "constant_velocity")
 LABELS = {"pinn": "PINN ensemble", "physics_free": "physics-free ensemble",
           "standard_nn": "standard NN", "gmr": "GMR", "persistence": "persistence",
           "constant_velocity": "constant velocity"}
 SPLITS = {"test": "test split", "ood": "out-of-distribution split"}
-HOLDS, FAILS, UNMEASURED = "holds", "does not hold", "not measured"
+HOLDS, FAILS, UNMEASURED = verdicts.HOLDS, verdicts.DOES_NOT_HOLD, "not measured"
+INCONCLUSIVE = verdicts.INCONCLUSIVE
 TABLE1_HINT = ("Table 1 sweep not run (`python -m uam_pinn.reporting.table1 run` writes "
                "reports/tables/table1.json and reports/tables/table1.md)")
 
@@ -119,28 +111,78 @@ class Claim:
         return self.check(metrics)
 
 
+#: Best naive one-step baselines a trained model must also beat ("beats" rule).
+NAIVE = ("persistence", "constant_velocity")
+SEEDS_FILE = "reports/tables/extra_physics_seeds.md"
+SEEDS_HINT = (f"limited-data seeds not run (`python benchmarks/physics_seeds.py` writes "
+              f"{SEEDS_FILE} and its .json)")
+
+
+def _seeds(m: dict, model: str) -> list[dict] | None:
+    """One model's per-segment test errors, one summary per training seed (the evaluate
+    stage has one seed; a list is several)."""
+    seg = _model(m, model, "per_segment")
+    if isinstance(seg, dict):
+        seg = [seg]
+    if not isinstance(seg, list) or not seg or not all(
+            isinstance(s, dict) and {"segment_id", "n", "se_n", "ae_n"} <= s.keys() for s in seg):
+        return None
+    return seg
+
+
+def _combine(labels: list[str]) -> str:
+    """One claim label from its parts: holds if every part holds, does not hold if any part
+    does not, otherwise inconclusive."""
+    if any(x == FAILS for x in labels):
+        return FAILS
+    return HOLDS if all(x == HOLDS for x in labels) else INCONCLUSIVE
+
+
+def _beats(model: list[dict], other: list[dict], naive: dict[str, list[dict]], metric: str,
+           trained: bool = True) -> tuple[Interval, verdicts.Verdict]:
+    """The paired-bootstrap "beats" rule on one one-step metric, seeds pooled."""
+    pooled = si.pool_seeds(model)
+    vs_other = si.interval(pooled, si.pool_seeds(other), metric)
+    best = min(naive.values(), key=lambda s: si.score(si.pool_seeds(s), metric))
+    vs_naive = si.interval(pooled, si.pool_seeds(best), metric)
+    return vs_other, verdicts.beats(vs_other, vs_naive, len(model), trained)
+
+
+def _naive(m: dict) -> dict[str, list[dict]] | None:
+    out = {x: _seeds(m, x) for x in NAIVE}
+    return None if any(v is None for v in out.values()) else out
+
+
+def _iv(iv: Interval) -> str:
+    return f"{fmt(iv.estimate)} [{fmt(iv.lo)}, {fmt(iv.hi)}]"
+
+
 def _beats_all(m: dict) -> tuple[str, str]:
-    parts, ok = [], True
+    segs = {x: _seeds(m, x) for x in ("pinn", "standard_nn", "gmr")}
+    naive = _naive(m)
+    if naive is None or any(v is None for v in segs.values()):
+        return "per-segment test errors missing for PINN, NN, GMR or a naive baseline", UNMEASURED
+    parts, labels = [], []
     for k in ("mse_n", "rmse_n", "mae_n"):
-        p, n, g = (_num(_model(m, x, "point", k)) for x in ("pinn", "standard_nn", "gmr"))
-        if None in (p, n, g):
-            return f"{k} missing for PINN, NN or GMR", UNMEASURED
-        parts.append(f"{k}: PINN {fmt(p)}, NN {fmt(n)}, GMR {fmt(g)}")
-        ok = ok and p < n and p < g
+        for other, name in (("standard_nn", "NN"), ("gmr", "GMR")):
+            iv, v = _beats(segs["pinn"], segs[other], naive, k)
+            parts.append(f"{k} PINN - {name} {_iv(iv)}: {v.label}")
+            labels.append(v.label)
     pos = [fmt(_num(_model(m, x, "point", "position_error_ft_mean")))
            for x in ("pinn", "standard_nn", "gmr")]
     parts.append(f"position error ft (mean, reported only): PINN {pos[0]}, NN {pos[1]}, GMR {pos[2]}")
-    return "; ".join(parts), HOLDS if ok else FAILS
+    return f"{len(segs['pinn'])} seed(s); " + "; ".join(parts), _combine(labels)
 
 
 def _mse_factor(other: str, name: str, factor: float) -> Callable[[dict], tuple[str, str]]:
     def check(m: dict) -> tuple[str, str]:
-        p, o = _num(_model(m, "pinn", "point", "mse_n")), _num(_model(m, other, "point", "mse_n"))
-        r = _ratio(o, p)
-        if r is None:
-            return f"mse_n missing for PINN or {name}", UNMEASURED
-        text = f"mse_n {name} {fmt(o)} / PINN {fmt(p)} = {fmt(r)}"
-        return text, HOLDS if r >= factor else FAILS
+        p, o = _seeds(m, "pinn"), _seeds(m, other)
+        if p is None or o is None:
+            return f"per-segment test errors missing for PINN or {name}", UNMEASURED
+        ratio = si.interval(si.pool_seeds(p), si.pool_seeds(o), "mse_n", ratio=True)
+        v = verdicts.relative_reduction_at_least(ratio, 1.0 - 1.0 / factor, len(p), True)
+        return (f"mse_n PINN / {name} {_iv(ratio)} (x{fmt(1.0 / ratio.estimate)} lower), "
+                f"{len(p)} seed(s): {v.reason}", v.label)
     return check
 
 
@@ -149,30 +191,62 @@ def _bands_widen(m: dict) -> tuple[str, str]:
     acc = _num(_model(m, "pinn", "sigma_accel_ratio"))
     if None in sig.values() or acc is None:
         return "PINN sigma_by_regime or sigma_accel_ratio missing", UNMEASURED
+    n_seeds = len(_seeds(m, "pinn") or [None])
     text = (f"mean sigma_n hover {fmt(sig['hover'])}, transition {fmt(sig['transition'])}, "
-            f"cruise {fmt(sig['cruise'])}; high/low-acceleration sigma ratio {fmt(acc)}")
+            f"cruise {fmt(sig['cruise'])}; high/low-acceleration sigma ratio {fmt(acc)}; "
+            f"{n_seeds} seed(s)")
     ok = sig["transition"] > sig["hover"] and sig["transition"] > sig["cruise"] and acc > 1
+    if ok and n_seeds < verdicts.MIN_SEEDS:
+        return text + f" (needs >= {verdicts.MIN_SEEDS} to hold)", INCONCLUSIVE
     return text, HOLDS if ok else FAILS
 
 
+def limited_data_verdicts(doc: dict) -> list[tuple[dict, Interval, verdicts.Verdict]]:
+    """Per 50-segment row of the seeds file (``benchmarks/physics_seeds.py``): the row, the
+    seeds-pooled interval of PINN minus physics-free test mse_n and the "beats" verdict.
+
+    Raises:
+        ValueError: a row lacks the per-segment errors of a model.
+    """
+    out = []
+    for r in doc.get("rows") or []:
+        if not isinstance(r, dict) or r.get("n_segments") != 50:
+            continue
+        per = r.get("per_segment") or {}
+        segs = {x: per.get(x) for x in ("pinn", "physics_free", *NAIVE)}
+        missing = [x for x, v in segs.items() if not isinstance(v, list) or not v]
+        if missing:
+            raise ValueError(f"{r.get('name', '?')}: per-segment errors missing for "
+                             f"{', '.join(missing)} in the seeds file")
+        iv, v = _beats(segs["pinn"], segs["physics_free"], {x: segs[x] for x in NAIVE}, "mse_n")
+        out.append((r, iv, v))
+    return out
+
+
 def _limited_data(m: dict) -> tuple[str, str]:
-    rows = [r for r in (_get(m, "table1", "rows") or [])
-            if isinstance(r, dict) and r.get("n_segments") == 50
-            and _num(r.get("test_mse_n")) is not None
-            and _num(r.get("physics_free_test_mse_n")) is not None]
-    if not rows:
-        return TABLE1_HINT + " or has no physics-free result at 50 segments", UNMEASURED
-    parts = [f"{r.get('name', '?')}: PINN {fmt(_num(r['test_mse_n']))} vs physics-free "
-             f"{fmt(_num(r['physics_free_test_mse_n']))}" for r in rows]
-    ok = all(r["test_mse_n"] < r["physics_free_test_mse_n"] for r in rows)
-    return "; ".join(parts), HOLDS if ok else FAILS
+    try:
+        found = limited_data_verdicts(m.get("physics_seeds") or {})
+    except ValueError as err:
+        return str(err), UNMEASURED
+    if not found:
+        return SEEDS_HINT + " or has no row at 50 segments", UNMEASURED
+    parts = []
+    for r, iv, v in found:
+        spread = [d for d in (_num(x) for x in r.get("seed_differences") or []) if d is not None]
+        per_seed = f"[{fmt(min(spread))}, {fmt(max(spread))}]" if spread else "n/a"
+        parts.append(f"{r.get('name', '?')} (lr {fmt(r.get('lr'))}, {len(r['per_segment']['pinn'])} "
+                     f"seeds): mse_n PINN - physics-free {_iv(iv)}, per seed {per_seed}: "
+                     f"{v.label} ({v.reason})")
+    return "; ".join(parts), _combine([v.label for _, _, v in found])
 
 
 def _physics_default(m: dict) -> tuple[str, str]:
-    p, f = _num(_model(m, "pinn", "point", "mse_n")), _num(_model(m, "physics_free", "point", "mse_n"))
-    if p is None or f is None:
-        return "mse_n missing for PINN or physics-free ensemble", UNMEASURED
-    return f"mse_n PINN {fmt(p)}, physics-free {fmt(f)}", HOLDS if p < f else FAILS
+    p, f, naive = _seeds(m, "pinn"), _seeds(m, "physics_free"), _naive(m)
+    if p is None or f is None or naive is None:
+        return "per-segment test errors missing for PINN, physics-free ensemble or a naive " \
+               "baseline", UNMEASURED
+    iv, v = _beats(p, f, naive, "mse_n")
+    return f"mse_n PINN - physics-free {_iv(iv)}, {len(p)} seed(s): {v.reason}", v.label
 
 
 def _compute_time(m: dict) -> tuple[str, str]:
@@ -186,23 +260,32 @@ def _compute_time(m: dict) -> tuple[str, str]:
     return text, HOLDS if r is not None and r <= 10 else FAILS
 
 
+#: The rule every comparison of two models follows (evaluation.verdicts.beats).
+BEATS_RULE = ("paired bootstrap 95 % interval over test segments of the difference excludes zero "
+              "in the PINN's favour, the PINN also beats the better of persistence and constant "
+              f"velocity, and >= {verdicts.MIN_SEEDS} training seeds")
+
 CLAIMS: tuple[Claim, ...] = (
     Claim("beats_all", "PINN beats NN and GMR on all metrics",
-          "test split, one step: PINN mse_n, rmse_n and mae_n each below both NN's and GMR's",
-          _beats_all),
+          f"test split, one step, against the truth: for each of mse_n, rmse_n, mae_n and each of "
+          f"NN, GMR: {BEATS_RULE}", _beats_all),
     Claim("order_nn", "PINN MSE an order of magnitude below NN",
-          "test mse_n(NN) / mse_n(PINN) >= 10", _mse_factor("standard_nn", "NN", 10.0)),
+          "test mse_n(PINN) / mse_n(NN) <= 0.1 over its whole paired bootstrap 95 % interval "
+          f"(segments), >= {verdicts.MIN_SEEDS} seeds", _mse_factor("standard_nn", "NN", 10.0)),
     Claim("two_orders_gmr", "PINN MSE nearly two orders of magnitude below GMR",
-          "test mse_n(GMR) / mse_n(PINN) >= 50 ('nearly two orders' taken as a factor of at least 50)",
+          "test mse_n(PINN) / mse_n(GMR) <= 0.02 over its whole interval ('nearly two orders' taken "
+          f"as a factor of at least 50), >= {verdicts.MIN_SEEDS} seeds",
           _mse_factor("gmr", "GMR", 50.0)),
     Claim("bands_widen", "Uncertainty bands widen in manoeuvres and transitions",
           "test split, PINN mean combined sigma (normalised): transition > hover and transition > "
-          "cruise, and high/low-acceleration sigma ratio > 1", _bands_widen),
+          f"cruise, and high/low-acceleration sigma ratio > 1; >= {verdicts.MIN_SEEDS} seeds to "
+          "hold", _bands_widen),
     Claim("limited_data", "Physics helps under limited data",
-          "Table 1 at 50 segments: PINN test mse_n < physics-free ensemble's (FTLs are not compared: "
-          "the PINN total includes the physics terms)", _limited_data),
+          f"the paper's two 50-segment Table 1 rows, seeds pooled ({SEEDS_FILE}): test mse_n of "
+          f"PINN vs the physics-free ensemble, {BEATS_RULE}; holds if it holds in both rows",
+          _limited_data),
     Claim("physics_default", "Physics helps at the default data size (ablation the paper lacks)",
-          "test mse_n: PINN < physics-free ensemble", _physics_default),
+          f"test mse_n, PINN vs the physics-free ensemble: {BEATS_RULE}", _physics_default),
     Claim("compute_time", "Competitive computation time",
           "PINN predict time per sample <= 10x the faster of NN and GMR (test split)", _compute_time),
 )
@@ -504,19 +587,22 @@ def _read_json(path: Path) -> dict:
 
 
 def load_metrics(reports_dir: Path) -> dict[str, dict]:
-    """Every ``metrics/*.json`` by file stem, and ``tables/table1.json`` as "table1"."""
+    """Every ``metrics/*.json`` by file stem, ``tables/table1.json`` as "table1" and
+    ``tables/extra_physics_seeds.json`` (``benchmarks/physics_seeds.py``) as "physics_seeds"."""
     reports_dir = Path(reports_dir)
     metrics = {p.stem: _read_json(p) for p in sorted((reports_dir / "metrics").glob("*.json"))}
-    table1 = reports_dir / "tables" / "table1.json"
-    if table1.is_file():
-        metrics["table1"] = _read_json(table1)
+    for stem, key in (("table1", "table1"), ("extra_physics_seeds", "physics_seeds")):
+        path = reports_dir / "tables" / f"{stem}.json"
+        if path.is_file():
+            metrics[key] = _read_json(path)
     return metrics
 
 
 def verdict_counts(metrics: dict[str, dict]) -> dict[str, int]:
-    """How many of the paper's claims hold, do not hold, or are not measured."""
-    verdicts = [c.evaluate(metrics)[1] for c in CLAIMS]
-    return {f"claims_{v.replace(' ', '_')}": verdicts.count(v) for v in (HOLDS, FAILS, UNMEASURED)}
+    """How many of the paper's claims hold, do not hold, are inconclusive or not measured."""
+    labels = [c.evaluate(metrics)[1] for c in CLAIMS]
+    return {f"claims_{v.replace(' ', '_')}": labels.count(v)
+            for v in (HOLDS, FAILS, INCONCLUSIVE, UNMEASURED)}
 
 
 def write_report(reports_dir: Path) -> Path:

@@ -32,19 +32,18 @@ from typing import Any
 import pandas as pd
 
 from uam_pinn import io
+from uam_pinn.reporting import paper
+
 
 def _row(n_segments: int, epochs: int, lr: float, nodes: int, members: int) -> dict[str, Any]:
+    # the members split into the default 2 shards when they can (5 members: one shard)
     return {"train.n_segments": n_segments, "train.epochs": epochs, "train.lr": lr,
-            "model.hidden": [nodes, nodes], "ensemble.members": members}
+            "model.hidden": [nodes, nodes], "ensemble.members": members,
+            "ensemble.shards": 2 if members % 2 == 0 else 1}
 
 
 #: The paper's Table 1 as published: name -> (dataset size, epochs, LR, nodes, models, ITL, FTL).
-PAPER_TABLE1: dict[str, tuple] = {
-    "t1-initial": (50, 50, 0.001, 64, 5, 188.73, 7.29),
-    "t1-paper-2": (50, 50, 0.005, 64, 5, 97.72, 1.98),
-    "t1-paper-3": (1000, 50, 0.001, 64, 10, 189.38, 9.21),
-    "t1-paper-4": (1000, 50, 0.001, 128, 50, 175.01, 4.02),
-}
+PAPER_TABLE1 = paper.TABLE1
 #: name -> params.yaml overrides: the paper's four rows, then the extras (Table 2's optimal
 #: configuration, whose total loss the paper gives as 1.4851, and the text's lr 1e-5).
 CONFIGS: dict[str, dict[str, Any]] = {
@@ -160,10 +159,11 @@ def write(root: Path, rows: list[dict], revs: dict[str, str], reports: Path) -> 
     from uam_pinn.reporting.figures import fig08_loss
 
     for row in rows:
-        paper = PAPER_TABLE1.get(row["name"])
-        row["row"] = "paper" if paper else "extra"
-        row["paper_ITL"] = paper[5] if paper else None
-        row["paper_FTL"] = paper[6] if paper else (1.4851 if row["name"] == OPTIMAL else None)
+        published = PAPER_TABLE1.get(row["name"])
+        row["row"] = "paper" if published else "extra"
+        row["paper_ITL"] = published[5] if published else None
+        row["paper_FTL"] = published[6] if published else (
+            paper.PAPER["table2"]["final_total_loss"] if row["name"] == OPTIMAL else None)
     frame = pd.DataFrame(rows)
     io.write_text(reports / "tables" / "table1.csv", frame.to_csv(index=False))
     note = ("Table 1 configurations (DVC experiments, `python -m uam_pinn.reporting.table1 run`): "
