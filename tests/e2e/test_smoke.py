@@ -373,13 +373,22 @@ def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_pat
             "+ flight plan"} <= set(rows)
     assert len(rows["forecaster"]["per_seed"]) == 2 and len(rows["+ flight plan"]["per_seed"]) == 2
     assert len(rows["- multi-step"]["per_seed"]) == 1
-    assert rows["+ grey-box forces"]["per_seed"] == []
+    # the physics rows are trained: the grey-box with its force R2 on the test split
+    grey = rows["+ grey-box forces"]["per_seed"]
+    assert len(grey) == 1 and set(grey[0]["force_r2_test"]) == {"X", "Y", "Z", "L", "M", "N", "mean"}
+    assert len(rows["+ lambda x EoM"]["per_seed"]) == 1
+    # the limited-data block (2 segments when tiny): 2 seeds each, both physics variants
+    # put against the forecaster on the same segments
+    assert len(rows["forecaster (2 segments)"]["errors_5s"]) == 2
+    assert {d["model"] for d in summary["limited_data"]} == {
+        "+ grey-box forces (2 segments)", "+ lambda x EoM (2 segments)"}
+    assert all(d["verdict"] != "holds" for d in summary["limited_data"])  # 2 seeds cannot hold
     pinn = json.loads(forecast_json.read_text())["splits"]["test"]["models"]["pinn"]["horizons"]
     assert rows["paper PINN"]["per_seed"][0]["median_ft"]["1"] == pinn["1"]["pos_err_median_ft"]
     md = (tmp_path / "extra_forecast_ablation.md").read_text()
-    table = [line for line in md.splitlines() if line.startswith("| ")]
+    table = [line for line in md.split("Does physics")[0].splitlines() if line.startswith("| ")]
     assert len(table) == 1 + len(rows)  # header + one line per variant
-    assert "not built" in md and "commit" in md
+    assert "Does physics help under limited data?" in md and "commit" in md
 
 
 def test_physics_seeds_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:

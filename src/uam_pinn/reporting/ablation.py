@@ -2,9 +2,11 @@
 summary dict that ``benchmarks/forecast_ablation.py`` writes beside it (JSON).
 
 Summary: ``{"horizons_s": [...], "rows": [{"name", "description", "seeds": [..],
-"per_seed": [{"median_ft": {h: x}, "coverage_5s": [n, e, d], "diverged": k, "train_s": s}],
-"source"}], "provenance": {...}}``. Each cell shows the mean over seeds and, with more than
-one seed, the [min, max] across them.
+"per_seed": [{"median_ft": {h: x}, "coverage_5s": [n, e, d], "diverged": k, "train_s": s,
+optional "force_r2_test": {"X": r2, ..., "mean": r2}}], "source", optional "provenance"}],
+"limited_data": [{"model", "vs", "ratio_5s": [estimate, lo, hi], "seeds", "verdict",
+"reason"}], "provenance": {...}}``. Each cell shows the mean over seeds and, with more than
+one seed, the [min, max] across them. A row trained at another commit than the table's says so.
 """
 
 from __future__ import annotations
@@ -49,6 +51,29 @@ def markdown(summary: dict) -> str:
             cells.append(",".join(str(s) for s in row["seeds"]))
         lines.append("| " + " | ".join([row["name"], row["description"], *cells]) + " |")
     prov = summary.get("provenance", {})
+    other = [f"{r['name']} ({r['provenance'].get('commit', '?')}, {r['provenance'].get('when', '?')})"
+             for r in summary["rows"] if r.get("provenance") and
+             r["provenance"].get("commit") != prov.get("commit")]
+    r2 = [(r["name"], p["force_r2_test"]) for r in summary["rows"]
+          for p in (r.get("per_seed") or [])[:1] if p.get("force_r2_test")]
+    extra = []
+    if other:
+        extra += ["", "Rows trained at another commit (the same data): " + "; ".join(other) + "."]
+    if r2:
+        extra += ["", "Grey-box force R2 on the test split (member-mean forces from the measured "
+                  "history vs the recorded forces averaged over the next step; seed 0): "
+                  + "; ".join(f"{n}: " + ", ".join(f"{k} {v:.2f}" for k, v in d.items())
+                              for n, d in r2) + "."]
+    lim = summary.get("limited_data") or []
+    if lim:
+        extra += ["", "Does physics help under limited data? Ratio of median 5 s errors, "
+                  "physics variant / forecaster, both on the same training segments, paired "
+                  "bootstrap 95 % interval over test segments with the seeds pooled; the target "
+                  "is a reduction of at least 20 % (ratio <= 0.8 over the whole interval).", "",
+                  "| model | vs | ratio at 5 s [95 %] | seeds | verdict |", "|---|---|---|---|---|"]
+        extra += [f"| {d['model']} | {d['vs']} | {_num(d['ratio_5s'][0])} [{_num(d['ratio_5s'][1])}, "
+                  f"{_num(d['ratio_5s'][2])}] | {d['seeds']} | {d['verdict']}: {d['reason']} |"
+                  for d in lim]
     notes = [
         "# Forecaster ablation (test split, against the truth)",
         "",
@@ -60,6 +85,7 @@ def markdown(summary: dict) -> str:
         f"commit {prov.get('commit', '?')}, test data md5 {prov.get('test_md5', '?')}).",
         "",
         *lines,
+        *extra,
         "",
     ]
     return "\n".join(notes)

@@ -51,6 +51,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "t1-optimal": _row(1000, 100, 0.005, 128, 50),
     "t1-text-lr": _row(1000, 100, 1e-5, 128, 50),
 }
+#: Added to every configuration: Table 1 reads no rollout, so its experiments' evaluate stage
+#: rolls out only a few whole segments (its one-step scores use every test pair as always).
+TABLE1_EVALUATE = {"evaluate.rollout_segments": 4}
 INITIAL, OPTIMAL = "t1-initial", "t1-optimal"
 
 
@@ -82,7 +85,7 @@ def queue(root: Path, configs: dict[str, dict[str, Any]], scale: dict[str, Any] 
     settings for a test), each running the pipeline up to ``TARGET``."""
     for name, overrides in configs.items():
         _dvc(["exp", "run", "--queue", "-n", name, TARGET,
-              *set_args({**overrides, **(scale or {})})], root)
+              *set_args({**overrides, **TABLE1_EVALUATE, **(scale or {})})], root)
 
 
 def run_queue(root: Path, jobs: int, poll_s: float = 5.0, timeout_s: float = 86400.0) -> None:
