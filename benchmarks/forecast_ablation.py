@@ -42,9 +42,9 @@ from tqdm import tqdm
 
 from uam_pinn import io
 from uam_pinn.data.schema import FORCES_MOMENTS, PLAN, STATES, TRUE_STATES
+from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation import verdicts
 from uam_pinn.evaluation.bootstrap import paired_ratio_interval
-from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation.forecast_metrics import score
 from uam_pinn.evaluation.protocol import ProtocolConfig, horizon_steps
 from uam_pinn.models import kinematic
@@ -52,7 +52,11 @@ from uam_pinn.pipeline.forecaster_config import forecaster_config
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.reporting.ablation import markdown
 from uam_pinn.sim.vehicle import LiftCruiseVehicle
-from uam_pinn.training.forecaster import ForecasterTrainConfig, build_sequences, train_forecaster
+from uam_pinn.training.forecaster import (
+    ForecasterTrainConfig,
+    build_sequences,
+    train_forecaster,
+)
 from uam_pinn.training.greybox import (
     GreyBoxConfig,
     force_r2,

@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
+from uam_pinn.data.schema import FORCES_MOMENTS, PLAN, STATES, TRUE_STATES
 from uam_pinn.models.forecaster import (
     FeatureConfig,
     FeatureNorm,
@@ -91,15 +91,19 @@ class ForecasterTrainConfig:
 class Sequences:
     """Training sequences in each origin's own frame: ``buffer`` (S, K, 12) measured states,
     ``truth`` (S, U, 12) true states at the next U steps, ``plan`` (S, U, L, 7) the plan points
-    of each step (None without the plan), float32."""
+    of each step (None without the plan), ``forces`` (S, U, 6) the recorded body forces and
+    moments averaged over each step (None unless asked for; body axes, frame-invariant),
+    float32."""
 
     buffer: torch.Tensor
     truth: torch.Tensor
     plan: torch.Tensor | None = None
+    forces: torch.Tensor | None = None
 
     def take(self, idx: torch.Tensor) -> Sequences:
         return Sequences(self.buffer[idx], self.truth[idx],
-                         None if self.plan is None else self.plan[idx])
+                         None if self.plan is None else self.plan[idx],
+                         None if self.forces is None else self.forces[idx])
 
     def __len__(self) -> int:
         return int(self.buffer.shape[0])
@@ -137,15 +141,17 @@ def _plan_to_origin_frame(buf: np.ndarray, plan: np.ndarray) -> np.ndarray:
 
 
 def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
-                    origins_stride_s: float) -> Sequences:
+                    origins_stride_s: float, with_forces: bool = False) -> Sequences:
     """Sequences of every segment of ``frame`` (columns ``segment_id``, ``t``, measured and
-    true states, rows at ``feature.dt_s``).
+    true states, rows at ``feature.dt_s``; with ``with_forces`` also ``X Y Z L M N``: step k's
+    force is the mean of the recorded samples from its start to the sample before its end).
 
     Raises:
         ValueError: missing columns, or no segment long enough for one sequence.
     """
     plan_cols = list(PLAN) if feature.uses_plan else []
-    missing = [c for c in ("segment_id", "t", *STATES, *TRUE_STATES, *plan_cols)
+    force_cols = list(FORCES_MOMENTS) if with_forces else []
+    missing = [c for c in ("segment_id", "t", *STATES, *TRUE_STATES, *plan_cols, *force_cols)
                if c not in frame.columns]
     if missing:
         raise ValueError(f"forecaster training data lack columns {missing}")
@@ -155,7 +161,7 @@ def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
     ahead = stride * np.arange(1, unroll + 1)
     # plan point l of step k (0-based) of an origin: origin + k * stride + offset_l
     plan_at = stride * np.arange(unroll)[:, None] + feature.plan_offsets[None, :]
-    bufs, truths, plans = [], [], []
+    bufs, truths, plans, forces = [], [], [], []
     for _, seg in frame.sort_values(["segment_id", "t"]).groupby("segment_id", sort=True):
         meas = seg[list(STATES)].to_numpy(np.float64)
         true = seg[list(TRUE_STATES)].to_numpy(np.float64)
@@ -170,12 +176,18 @@ def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
             ref = seg[plan_cols].to_numpy(np.float64)
             idx = np.minimum(origins[:, None, None] + plan_at[None], len(seg) - 1)
             plans.append(_plan_to_origin_frame(raw_buf, ref[idx]))
+        if force_cols:  # step k: samples origin + k * stride ... origin + (k + 1) * stride - 1
+            cum = np.concatenate([np.zeros((1, 6)), np.cumsum(
+                seg[force_cols].to_numpy(np.float64), axis=0)])
+            start = origins[:, None] + stride * np.arange(unroll)[None, :]
+            forces.append((cum[start + stride] - cum[start]) / stride)
     if not bufs:
         raise ValueError(f"no segment holds {feature.history_s:g} s of history plus {unroll} "
                          f"steps of {feature.step_s:g} s")
     return Sequences(torch.from_numpy(np.concatenate(bufs)).float(),
                      torch.from_numpy(np.concatenate(truths)).float(),
-                     torch.from_numpy(np.concatenate(plans)).float() if plans else None)
+                     torch.from_numpy(np.concatenate(plans)).float() if plans else None,
+                     torch.from_numpy(np.concatenate(forces)).float() if forces else None)
 
 
 def fit_norm(seq: Sequences, feature: FeatureConfig = FeatureConfig()) -> FeatureNorm:
@@ -191,19 +203,23 @@ def fit_norm(seq: Sequences, feature: FeatureConfig = FeatureConfig()) -> Featur
 
 def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tensor,
                 beta: float = 0.0, step_decay: float = 1.0, plan: torch.Tensor | None = None,
-                feature: FeatureConfig = FeatureConfig()) -> dict[str, torch.Tensor]:
+                feature: FeatureConfig = FeatureConfig(), return_states: bool = False
+                ) -> dict[str, torch.Tensor]:
     """Multi-step loss of one batch: ``buffer`` (B, K, 12), ``truth`` (B, U, 12), ``plan``
     (B, U, L, 7) for the plan model; ``feature`` says whether the kinematic prior is added.
 
     Returns:
         {"nll": weighted mean per-step NLL summed over members (the loss),
          "nll_step_k": per-step NLL averaged over members (detached), "mse": mean squared
-         normalised error of the member means over all steps (detached)}.
+         normalised error of the member means over all steps (detached)}, and with
+         ``return_states`` "states": the members' mean states (M, B, U + 1, 12), the current
+         state first (with gradients; for a loss on the predicted trajectory).
     """
     m = head.body.n_members
     buf = buffer.unsqueeze(0).expand(m, -1, -1, -1)
     terms: dict[str, torch.Tensor] = {}
     total, weights, sq = 0.0, 0.0, 0.0
+    states = [buf[..., -1, :]]
     for k in range(truth.shape[1]):
         base = buf[..., -1, :]
         points = None if plan is None else plan[:, k].unsqueeze(0).expand(m, -1, -1, -1)
@@ -224,25 +240,41 @@ def unroll_loss(head, norm: FeatureNorm, buffer: torch.Tensor, truth: torch.Tens
         terms[f"nll_step_{k + 1}"] = per_member.detach().mean()
         nxt = compose(base, mean * norm.inc_std + norm.inc_mean + prior)
         buf = torch.cat([buf[..., 1:, :], nxt.unsqueeze(-2)], -2)
+        states.append(nxt)
     terms["nll"] = total / weights
     terms["mse"] = sq / truth.shape[1]
+    if return_states:
+        terms["states"] = torch.stack(states, -2)
     return terms
 
 
+#: A training loss: (head, batch of sequences) -> terms with the scalar "nll" to minimise.
+LossFn = Callable[[torch.nn.Module, Sequences], dict[str, torch.Tensor]]
+
+
+def forecaster_loss(norm: FeatureNorm, config: ForecasterTrainConfig) -> LossFn:
+    """The forecaster's multi-step loss (``unroll_loss``) with the config's settings."""
+    def loss(head, batch: Sequences) -> dict[str, torch.Tensor]:
+        return unroll_loss(head, norm, batch.buffer, batch.truth, config.beta, config.step_decay,
+                           batch.plan, config.feature)
+    return loss
+
+
 @torch.no_grad()
-def evaluate_loss(head, norm: FeatureNorm, seq: Sequences, config: ForecasterTrainConfig
-                  ) -> dict[str, float]:
-    """Mean loss terms over ``seq`` (no noise injection), batch by batch."""
+def evaluate_loss(head, norm: FeatureNorm, seq: Sequences, config: ForecasterTrainConfig,
+                  loss: LossFn | None = None) -> dict[str, float]:
+    """Mean loss terms over ``seq`` (no noise injection), batch by batch (``loss``: the
+    forecaster's own unless given)."""
+    loss = loss or forecaster_loss(norm, config)
     sums: dict[str, float] = {}
     n = len(seq)
     for start in range(0, n, 4 * config.batch_size):
         sl = slice(start, start + 4 * config.batch_size)
-        terms = unroll_loss(head, norm, seq.buffer[sl], seq.truth[sl], config.beta,
-                            config.step_decay, None if seq.plan is None else seq.plan[sl],
-                            config.feature)
+        terms = loss(head, seq.take(torch.arange(n)[sl]))
         w = seq.buffer[sl].shape[0] / n
         for k, v in terms.items():
-            sums[k] = sums.get(k, 0.0) + float(v) * w
+            if v.dim() == 0:
+                sums[k] = sums.get(k, 0.0) + float(v) * w
     sums["nll"] /= config.members  # per member, comparable across ensemble sizes
     return sums
 
@@ -254,28 +286,21 @@ def _subset(seq: Sequences, max_n: int, seed: int) -> Sequences:
     return seq.take(idx)
 
 
-def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterTrainConfig,
-                     on_epoch: Callable[[dict], None] | None = None) -> tuple[Forecaster, dict]:
-    """Fit the forecaster; keep the epoch with the lowest validation NLL. ``on_epoch`` is
-    called with each epoch's row as soon as it is done (live metric logging).
-
-    Returns:
-        (forecaster, info): info holds ``history`` (one row per epoch: train/val loss terms,
-        seconds), ``best_epoch``, ``n_train_sequences``, ``n_val_sequences``,
-        ``sequences_per_s`` (training throughput) and ``train_s``.
-    """
-    if config.threads:
-        torch.set_num_threads(config.threads)
+def training_sequences(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterTrainConfig,
+                       with_forces: bool = False) -> tuple[Sequences, Sequences]:
+    """The training sequences and the (subsampled) validation sequences of a config."""
     feature = config.feature
-    tr = build_sequences(train, feature, config.unroll, config.origins_stride_s)
-    va = _subset(build_sequences(val, feature, config.unroll, config.origins_stride_s),
+    tr = build_sequences(train, feature, config.unroll, config.origins_stride_s, with_forces)
+    va = _subset(build_sequences(val, feature, config.unroll, config.origins_stride_s, with_forces),
                  config.max_val_sequences, config.seed)
-    norm = fit_norm(tr, feature)
-    norm32 = norm.to(torch.float32)
-    net = NetworkConfig(members=config.members, hidden=tuple(config.hidden),
-                        activation=config.activation, seed=config.seed)
-    torch.manual_seed(config.seed)
-    head = build_head(feature, net)
+    return tr, va
+
+
+def fit_head(head, tr: Sequences, va: Sequences, config: ForecasterTrainConfig, loss: LossFn,
+             val_loss: LossFn, on_epoch: Callable[[dict], None] | None = None) -> dict:
+    """Adam on ``loss`` over ``tr`` (sensor-scale noise on the input buffers when
+    ``config.noise_injection``), early stopping on ``val_loss`` over ``va``; loads the best
+    epoch's weights into ``head``. Returns the training info (``train_forecaster``)."""
     opt = torch.optim.Adam(head.parameters(), lr=config.lr)
     gen = torch.Generator().manual_seed(config.seed)
     sigma = torch.from_numpy(config.noise.sigma()).float()
@@ -288,12 +313,11 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
         perm = torch.randperm(len(tr), generator=gen)
         run, n_batches = 0.0, 0
         for start in range(0, len(tr), config.batch_size):
-            idx = perm[start:start + config.batch_size]
-            buf = tr.buffer[idx]
+            batch = tr.take(perm[start:start + config.batch_size])
             if config.noise_injection:
-                buf = buf + torch.randn(buf.shape, generator=gen) * sigma
-            terms = unroll_loss(head, norm32, buf, tr.truth[idx], config.beta, config.step_decay,
-                                None if tr.plan is None else tr.plan[idx], feature)
+                batch = Sequences(batch.buffer + torch.randn(batch.buffer.shape, generator=gen)
+                                  * sigma, batch.truth, batch.plan, batch.forces)
+            terms = loss(head, batch)
             opt.zero_grad(set_to_none=True)
             terms["nll"].backward()
             opt.step()
@@ -303,7 +327,7 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
         t_train += dt
         n_seen += len(tr)
         head.eval()
-        val_terms = evaluate_loss(head, norm32, va, config)
+        val_terms = evaluate_loss(head, None, va, config, val_loss)
         row = {"epoch": epoch, "train_nll": run / max(n_batches, 1),
                **{f"val_{k}": v for k, v in val_terms.items()}, "epoch_s": dt}
         history.append(row)
@@ -319,12 +343,38 @@ def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterT
     if best_state is not None:
         head.load_state_dict(best_state)
     head.eval()
-    info = {"history": history, "best_epoch": best_epoch, "best_val_nll": best,
+    return {"history": history, "best_epoch": best_epoch, "best_val_nll": best,
             "epochs_run": len(history), "n_train_sequences": len(tr),
             "n_val_sequences": len(va), "sequences_per_s": n_seen / max(t_train, 1e-9),
             "train_s": time.perf_counter() - t_start, "threads": torch.get_num_threads()}
-    # The model file keeps no wall-clock values: two runs must write the same bytes.
-    summary = {k: v for k, v in info.items()
-               if k not in ("history", "sequences_per_s", "train_s", "threads")}
-    return Forecaster(feature, net, head, norm, {"training": summary}), info
 
+
+#: Training info keys that are wall-clock values: the model file keeps none of them, so two
+#: runs write the same bytes.
+TIMING_INFO = ("history", "sequences_per_s", "train_s", "threads")
+
+
+def train_forecaster(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterTrainConfig,
+                     on_epoch: Callable[[dict], None] | None = None) -> tuple[Forecaster, dict]:
+    """Fit the forecaster; keep the epoch with the lowest validation NLL. ``on_epoch`` is
+    called with each epoch's row as soon as it is done (live metric logging).
+
+    Returns:
+        (forecaster, info): info holds ``history`` (one row per epoch: train/val loss terms,
+        seconds), ``best_epoch``, ``n_train_sequences``, ``n_val_sequences``,
+        ``sequences_per_s`` (training throughput) and ``train_s``.
+    """
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    feature = config.feature
+    tr, va = training_sequences(train, val, config)
+    norm = fit_norm(tr, feature)
+    norm32 = norm.to(torch.float32)
+    net = NetworkConfig(members=config.members, hidden=tuple(config.hidden),
+                        activation=config.activation, seed=config.seed)
+    torch.manual_seed(config.seed)
+    head = build_head(feature, net)
+    loss = forecaster_loss(norm32, config)
+    info = fit_head(head, tr, va, config, loss, loss, on_epoch)
+    summary = {k: v for k, v in info.items() if k not in TIMING_INFO}
+    return Forecaster(feature, net, head, norm, {"training": summary}), info
