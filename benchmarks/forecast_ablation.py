@@ -236,7 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     old_json = args.out_dir / "extra_forecast_ablation.json"
     kept = {}
     if only is not None and old_json.is_file():
-        kept = {r["name"]: r for r in json.loads(old_json.read_text())["rows"]}
+        old = json.loads(old_json.read_text())
+        kept = {r["name"]: {"provenance": old.get("provenance", {}), **r} for r in old["rows"]
+                if r.get("per_seed")}  # a row of an earlier table keeps its own provenance
     train = _keep_segments(pd.read_parquet(paths["train"], columns=TRAIN_COLUMNS), n_seg)
     val = _keep_segments(pd.read_parquet(paths["val"], columns=TRAIN_COLUMNS), n_seg)
     test_frame = _keep_segments(pd.read_parquet(paths["test"], columns=TRAIN_COLUMNS), n_seg)
