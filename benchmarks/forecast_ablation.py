@@ -158,7 +158,13 @@ def _score_row(name: str, model, origins, proto, truth, cv_err, envelope, hs, se
     out = {"median_ft": {h: sc.horizons[i].pos_err_median_ft for i, h in enumerate(hs)},
            "coverage_5s": list(h5.coverage) if h5 is not None and h5.coverage else None,
            "diverged": int(sum(x.n_diverged for x in sc.horizons))}
-    return out, (sc.pos_error[:, hs.index("5")] if "5" in hs else None)
+    return out, sc.pos_error[:, _compare_index(hs)]
+
+
+def _compare_index(hs: list[str]) -> int:
+    """The horizon the limited-data block compares at: 5 s, or the longest one when the
+    protocol has no 5 s horizon (tiny test params)."""
+    return hs.index("5") if "5" in hs else len(hs) - 1
 
 
 def _test_force_r2(model, test_frame: pd.DataFrame, origins_stride_s: float) -> dict:
@@ -276,13 +282,14 @@ def main(argv: list[str] | None = None) -> int:
                 res["force_r2_test"] = _test_force_r2(model, test_frame, cfg.origins_stride_s)
                 res["force_r2_val_pretrained"] = info.get("force_r2_val_pretrained")
             per_seed.append(res)
-            if limited and err5 is not None:
+            if limited:
                 errors.append([None if not np.isfinite(e) else float(e) for e in err5])
             bar.update(1)
         row = {"name": name, "description": what, "seeds": list(range(n)),
                "per_seed": per_seed, "source": "trained here", "provenance": provenance}
         if limited:
             row["errors_5s"] = errors
+            row["errors_at_s"] = float(hs[_compare_index(hs)])
         rows.append(row)
     bar.close()
     for i, (model, label, what) in enumerate(REFERENCE_ROWS):

@@ -379,6 +379,7 @@ def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_pat
     assert len(rows["+ lambda x EoM"]["per_seed"]) == 1
     # the limited-data block (2 segments when tiny): 2 seeds each, both physics variants
     # put against the forecaster on the same segments
+    # (at the longest horizon when the smoke protocol has no 5 s one)
     assert len(rows["forecaster (2 segments)"]["errors_5s"]) == 2
     assert {d["model"] for d in summary["limited_data"]} == {
         "+ grey-box forces (2 segments)", "+ lambda x EoM (2 segments)"}
@@ -414,7 +415,7 @@ def test_physics_seeds_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: P
     found = report.limited_data_verdicts(doc)
     assert len(found) == 2 and all(v.label != report.HOLDS for _, _, v in found)
     md = (tmp_path / "extra_physics_seeds.md").read_text()
-    assert md.count("| t1-") == 2 and "commit" in md
+    assert md.count("| t1-") == 2 and "Commit " in md
     bad = subprocess.run([sys.executable, str(script), "--seeds", "0", "--out-dir", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--seeds 0: must be at least 1" in bad.stderr
