@@ -28,7 +28,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from uam_pinn.models.forecaster import NetworkConfig, compose, local_increment
+from uam_pinn.models.forecaster import (
+    Forecaster,
+    NetworkConfig,
+    build_head,
+    compose,
+    local_increment,
+)
 from uam_pinn.models.greybox import (
     ForceNorm,
     GreyBoxForecaster,
@@ -162,8 +168,6 @@ def train_physics_forecaster(train: pd.DataFrame, val: pd.DataFrame,
                              on_epoch: Callable[[dict], None] | None = None):
     """The forecaster trained with ``lam`` x the EoM residual (``physics_loss``); validation
     (early stopping) on the NLL alone, as the forecaster's. Returns (forecaster, info)."""
-    from uam_pinn.models.forecaster import Forecaster, build_head
-
     if not lam >= 0:
         raise ValueError(f"lam = {lam!r}: must be >= 0")
     tr, va = training_sequences(train, val, config, with_forces=True)
