@@ -178,6 +178,7 @@ stages:
       - src/uam_pinn/models/options.py
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -222,6 +223,7 @@ stages:
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/training/gmr.py
       - src/uam_pinn/models/config.py
       - src/uam_pinn/models/ensemble.py
       - src/uam_pinn/models/gmr.py
@@ -230,6 +232,7 @@ stages:
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/predictor.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -269,6 +272,7 @@ stages:
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/training/gmr.py
       - src/uam_pinn/models/config.py
       - src/uam_pinn/models/ensemble.py
       - src/uam_pinn/models/gmr.py
@@ -277,6 +281,7 @@ stages:
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/predictor.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -316,6 +321,7 @@ stages:
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/training/gmr.py
       - src/uam_pinn/models/config.py
       - src/uam_pinn/models/ensemble.py
       - src/uam_pinn/models/gmr.py
@@ -324,6 +330,7 @@ stages:
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/predictor.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -366,6 +373,7 @@ stages:
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/training/pairs.py
+      - src/uam_pinn/training/gmr.py
       - src/uam_pinn/models/config.py
       - src/uam_pinn/models/ensemble.py
       - src/uam_pinn/models/naive.py
@@ -374,6 +382,7 @@ stages:
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/predictor.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py
@@ -408,6 +417,7 @@ stages:
       - src/uam_pinn/models/options.py
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/data/filtering.py
       - src/uam_pinn/data/pairs.py
@@ -449,6 +459,7 @@ stages:
       - src/uam_pinn/models/options.py
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/data/filtering.py
       - src/uam_pinn/data/pairs.py
@@ -498,6 +509,7 @@ stages:
       - src/uam_pinn/models/pinn.py
       - src/uam_pinn/models/predictor.py
       - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
       - src/uam_pinn/sim/vehicle.py
       - src/uam_pinn/sim/rotor.py

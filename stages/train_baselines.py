@@ -20,49 +20,27 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from uam_pinn import io
-from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments
-from uam_pinn.models import gmr, naive, store
+from uam_pinn.models import naive
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline import train_config as configs
 from uam_pinn.pipeline.params import Params, load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.training import ensemble as fit
-from uam_pinn.training.pairs import make_pairs, normalisation_from
+from uam_pinn.training.gmr import GmrConfig, train_gmr
 
 
-def train_gmr(params: Params, data_dir: Path, out: Path) -> dict:
-    """Fit the GMR on (a seeded subset of) the PINN's training pairs and save it."""
-    open_segments(data_dir / "train.parquet", fit.COLUMNS)
-    train_path = data_dir / "train.parquet"
-    df = pd.read_parquet(train_path, columns=list(fit.COLUMNS))
-    check_finite(df, train_path, fit.COLUMNS[1:])
-    scaler = load_scaler_json(data_dir / "scaler.json", df, train_path)
-    spec = configs.pinn_spec(params)
-    pairs = make_pairs(df, spec.model.horizon_steps, spec.stride, spec.n_segments)
-    norm = normalisation_from(scaler, pairs, spec.residual_scale)
-    s_t, s_next = pairs.s_t.double().numpy(), pairs.s_next.double().numpy()
-    centre, half = norm.centre.double().numpy(), norm.half_range.double().numpy()
-    if spec.model.target == "delta":
-        out_scale = norm.delta_std.double().numpy()
-        y = (s_next - s_t) / out_scale
-    else:
-        out_scale = half
-        y = (s_next - centre) / half
-    g = params.baselines.gmr
-    rng = np.random.default_rng([params.base.seed, 7])
-    pick = np.sort(rng.choice(len(s_t), size=min(g.max_samples, len(s_t)), replace=False))
-    weights, means, covs, info = gmr.fit_gmr((s_t[pick] - centre) / half, y[pick],
-                                             g.n_components, g.covariance_type, g.max_iter,
-                                             g.reg_covar, params.base.seed)
-    info["scaler_sha256"] = store.sha256_file(data_dir / "scaler.json")
-    model = gmr.GmrPredictor(weights, means, covs, centre, half, out_scale, spec.model.target,
-                             spec.model.horizon_steps, info)
-    model.save(out)
-    return info
+def gmr_config(params: Params) -> GmrConfig:
+    """The GMR on the PINN's pairs (``model.horizon_steps``, ``model.target``, ``train.stride``,
+    ``train.n_segments``) with ``baselines.gmr``, seeded by ``base.seed``."""
+    spec, g = configs.pinn_spec(params), params.baselines.gmr
+    return GmrConfig(horizon_steps=spec.model.horizon_steps, target=spec.model.target,
+                     stride=spec.stride, n_segments=spec.n_segments,
+                     residual_scale=spec.residual_scale, n_components=g.n_components,
+                     covariance_type=g.covariance_type, max_samples=g.max_samples,
+                     max_iter=g.max_iter, reg_covar=g.reg_covar, seed=params.base.seed)
 
 
 def train_network(spec: fit.EnsembleSpec, data_dir: Path, out: Path, ckpt: Path,
@@ -109,7 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.model == "gmr":
         with tracking.stage_run(stage, stage_params, tags={"model": "gmr"},
                                 required=params.tracking.required) as run:
-            metrics = train_gmr(params, args.data_dir, out / "gmr")
+            model = train_gmr(args.data_dir, config=gmr_config(params))
+            model.save(out / "gmr")
+            metrics = model.info
             run.log_dataset(args.data_dir / "train.parquet", "training")
             _write_metrics(args.reports_dir, stage, metrics, run)
             run.log_artifact(out / "gmr")

@@ -32,7 +32,8 @@ def test_run_all_tiny_writes_every_section_with_machine_and_ratios(tmp_path: Pat
     assert proc.returncode == 0, proc.stderr[-3000:]
     text = out.read_text()
     assert text.startswith("# Benchmarks") and "CPUs" in text.split("<!--")[0]
-    for section in ("simulator", "ensemble", "serving", "stages-tiny", "gpu", "scale"):
+    for section in ("simulator", "ensemble", "serving", "forecast", "stages-tiny", "gpu",
+                    "scale"):
         assert text.count(f"<!-- {section}:start -->") == 1, section
     assert "kept scale section" in text  # a section not rerun stays
     assert "| ratio" in text and "| speed-up" in text

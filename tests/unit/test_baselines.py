@@ -74,7 +74,8 @@ def regime_data(n: int, seed: int, noiseless: bool = False):
 
 
 def fitted(x, y, k, cov="full", reg=1e-8, seed=0) -> gmr.GmrPredictor:
-    w, m, c, info = gmr.fit_gmr(x, y, k, cov, 500, reg, seed)
+    w, m, c, info = gmr.fit_gmr(x, y, n_components=k, covariance_type=cov, max_iter=500,
+                                reg_covar=reg, seed=seed)
     return gmr.GmrPredictor(w, m, c, np.zeros(12), np.ones(12), np.ones(12), "delta", 1,
                             info)
 
@@ -285,7 +286,8 @@ def assert_same(a, b) -> None:
 
 def test_gmr_and_naive_reload_bit_for_bit(tmp_path: Path) -> None:
     (x, y, *_), (xt, *_) = regime_data(300, seed=8)
-    w, m, c, info = gmr.fit_gmr(x, y, 2, "full", 100, 1e-6, 0)
+    w, m, c, info = gmr.fit_gmr(x, y, n_components=2, covariance_type="full", max_iter=100,
+                                reg_covar=1e-6, seed=0)
     rng = np.random.default_rng(9)
     model = gmr.GmrPredictor(w, m, c, rng.normal(0, 5, 12), rng.uniform(1, 9, 12),
                              rng.uniform(0.1, 2, 12), "delta", 3, info)

@@ -28,11 +28,11 @@ import pandas as pd
 from uam_pinn.data.pairs import pair_starts
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES, TRUE_STATES, UNITS
 from uam_pinn.evaluation import uncertainty
+from uam_pinn.models.pinn import ROT, TRANS, trapezoid_residual
 from uam_pinn.models.predictor import Prediction, Predictor
-from uam_pinn.physics.eom import RigidBody, state_derivative
+from uam_pinn.physics.eom import RigidBody
 
 EVAL_COLUMNS = ("segment_id", "t", "regime") + STATES + TRUE_STATES + STATE_DOTS + FORCES_MOMENTS
-TRANS, ROT = slice(3, 6), slice(6, 9)
 
 
 @dataclass(frozen=True)
@@ -105,8 +105,7 @@ def physics_residual(s_t: np.ndarray, s_hat: np.ndarray, sdot_t: np.ndarray,
                      fm_next: np.ndarray, horizon_s: float, body: RigidBody,
                      deriv_std: np.ndarray) -> dict:
     """RMS of the scaled finite-difference EoM residual (module docstring)."""
-    res = (s_hat - s_t) / horizon_s - 0.5 * (sdot_t + state_derivative(s_hat, fm_next, body))
-    res = res / deriv_std
+    res = trapezoid_residual(s_t, s_hat, sdot_t, fm_next, horizon_s, body) / deriv_std
     return {"rms_trans": float(np.sqrt(np.mean(res[:, TRANS] ** 2))),
             "rms_rot": float(np.sqrt(np.mean(res[:, ROT] ** 2)))}
 

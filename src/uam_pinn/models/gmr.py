@@ -25,6 +25,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from uam_pinn.io import atomic_path, write_json
+from uam_pinn.models import target as targets
 from uam_pinn.models.predictor import Prediction, Predictor, read_config
 
 FORMAT = "uam-pinn gmr v1"
@@ -103,8 +104,8 @@ class GmrPredictor(Predictor):
     def predict(self, states: np.ndarray) -> Prediction:
         s = np.asarray(states, dtype=np.float64)
         mean_n, var_n = self.conditional((s - self.centre) / self.half_range)
-        base = s if self.target == "delta" else self.centre
-        return Prediction(base + mean_n * self.out_scale, var_n * self.out_scale ** 2)
+        return Prediction(targets.to_physical(self.target, s, mean_n, self.centre, self.out_scale),
+                          var_n * self.out_scale ** 2)
 
     def save(self, directory: str | Path) -> None:
         directory = Path(directory)
@@ -168,9 +169,9 @@ def _check_arrays(path: Path, arrays: dict[str, np.ndarray], stored: str | None)
                              "value must be finite (retrain)")
 
 
-def fit_gmr(x: np.ndarray, y: np.ndarray, n_components: int, covariance_type: str,
+def fit_gmr(x: np.ndarray, y: np.ndarray, *, n_components: int, covariance_type: str,
             max_iter: int, reg_covar: float, seed: int) -> tuple[np.ndarray, np.ndarray,
-                                                                 np.ndarray, dict]:
+                                                                    np.ndarray, dict]:
     """EM fit of the joint mixture of normalised (x, y), each (N, 12).
 
     Returns:

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from uam_pinn.models import target as targets
 from uam_pinn.models.ensemble import GaussianHead, MeanHead
 from uam_pinn.models.options import DataLoss, PhysicsDerivative, Target
 from uam_pinn.physics.eom import RigidBody, state_derivative
@@ -25,10 +26,17 @@ TRANS = slice(3, 6)  # u, v, w
 ROT = slice(6, 9)  # p, q, r
 
 
+def trapezoid_residual(s_t, s_hat, sdot_t, fm_next, horizon_s: float, body: RigidBody):
+    """Finite-difference EoM residual of a predicted next state, physical units per second:
 
+        r = (s_hat - s_t) / h - (s_dot(t) + EoM(s_hat, F(t + h))) / 2,
 
-
-
+    the difference quotient against the trapezoid of the EoM over [t, t + h] (second-order
+    accurate at the mid-point; the end-point EoM alone would be first order). States (..., 12)
+    in physical units, forces/moments (..., 6) in lbf and ft lbf, ``h`` in s; numpy arrays or
+    torch tensors. The one definition: the PINN's finite-difference loss and the evaluation's
+    physics-consistency score of every model both call it."""
+    return (s_hat - s_t) / horizon_s - 0.5 * (sdot_t + state_derivative(s_hat, fm_next, body))
 
 
 @dataclass(frozen=True)
@@ -74,21 +82,19 @@ class StatePredictor(nn.Module):
         self.target = Target(target)
 
     def output_scale(self) -> torch.Tensor:
-        return self.norm.delta_std if self.target is Target.delta else self.norm.half_range
+        return targets.target_scale(self.target, self.norm.half_range, self.norm.delta_std)
 
     def normalised(self, s_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Network mean and variance in the target space (normalised units)."""
         return self.head((s_t - self.norm.centre) / self.norm.half_range)
 
     def to_physical(self, s_t: torch.Tensor, mean_n: torch.Tensor) -> torch.Tensor:
-        if self.target is Target.delta:
-            return s_t + mean_n * self.norm.delta_std
-        return self.norm.centre + mean_n * self.norm.half_range
+        return targets.to_physical(self.target, s_t, mean_n, self.norm.centre,
+                                   self.output_scale())
 
     def target_normalised(self, s_t: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
-        if self.target is Target.delta:
-            return (s_next - s_t) / self.norm.delta_std
-        return (s_next - self.norm.centre) / self.norm.half_range
+        return targets.normalise_target(self.target, s_t, s_next, self.norm.centre,
+                                        self.output_scale())
 
     def forward(self, s_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         mean_n, var_n = self.normalised(s_t)
@@ -135,16 +141,13 @@ def loss_terms(predictor: StatePredictor, batch: PairBatch, body: RigidBody, lam
     """
     if derivative is PhysicsDerivative.jvp:
         s_hat, ds_hat, mean_n, var_n = predictor.mean_and_tangent(batch.s_t, batch.sdot_t)
-        eom = state_derivative(s_hat, batch.fm_next, body)
+        res = (ds_hat - state_derivative(s_hat, batch.fm_next, body)) / predictor.norm.deriv_std
     else:
         mean_n, var_n = predictor.normalised(batch.s_t)
         s_hat = predictor.to_physical(batch.s_t, mean_n)
-        ds_hat = (s_hat - batch.s_t) / horizon_s
-        # Trapezoid of the EoM over [t, t + h]: the difference quotient is second-order
-        # accurate at the mid-point, the end-point EoM alone would be first order.
-        eom = 0.5 * (batch.sdot_t + state_derivative(s_hat, batch.fm_next, body))
+        res = trapezoid_residual(batch.s_t, s_hat, batch.sdot_t, batch.fm_next, horizon_s,
+                                 body) / predictor.norm.deriv_std
     y_n = predictor.target_normalised(batch.s_t, batch.s_next)
-    res = (ds_hat - eom) / predictor.norm.deriv_std
     terms = {
         "data": data_loss(mean_n, var_n, y_n, data_kind, beta),
         "trans": (res[..., TRANS] ** 2).mean(dim=(-2, -1)),

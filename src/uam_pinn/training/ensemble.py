@@ -30,19 +30,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 
-from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
-from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments
 from uam_pinn.models import store
 from uam_pinn.models.config import ModelConfig
 from uam_pinn.models.pinn import Normalisation
 from uam_pinn.sim.vehicle import LiftCruiseVehicle
 from uam_pinn.training.loop import LOSS_NAMES, TrainConfig, train_shard
-from uam_pinn.training.pairs import PairData, make_pairs, normalisation_from
-
-COLUMNS = ("segment_id",) + STATES + STATE_DOTS + FORCES_MOMENTS
+from uam_pinn.training.pairs import PairData, load_training_pairs
 
 #: ``on_epoch(shard, epoch, {loss name: mean over the shard's members})``; epoch 0 is the loss
 #: before any step (history row 0), as in ``loss_rows``.
@@ -219,13 +214,9 @@ def train_ensemble(spec: EnsembleSpec, data_dir: Path, out_dir: Path, ckpt_dir: 
     model files and histories are the same bytes with or without it.
     """
     train_path = data_dir / "train.parquet"
-    open_segments(train_path, COLUMNS)
-    df = pd.read_parquet(train_path, columns=list(COLUMNS))
-    check_finite(df, train_path, COLUMNS[1:])
-    scaler_path = data_dir / "scaler.json"
-    scaler = load_scaler_json(scaler_path, df, train_path)
-    pairs = make_pairs(df, spec.model.horizon_steps, spec.stride, spec.n_segments)
-    norm = normalisation_from(scaler, pairs, spec.residual_scale)
+    pairs, norm = load_training_pairs(data_dir, horizon_steps=spec.model.horizon_steps,
+                                      stride=spec.stride, n_segments=spec.n_segments,
+                                      residual_scale=spec.residual_scale)
     shards = spec.shard_members()
     if only_shard is not None and not 0 <= only_shard < spec.shards:
         raise ValueError(f"--shard {only_shard}: must be in 0..{spec.shards - 1}")
@@ -257,7 +248,7 @@ def train_ensemble(spec: EnsembleSpec, data_dir: Path, out_dir: Path, ckpt_dir: 
     wall = time.perf_counter() - t0
     if only_shard is None:
         store.save_config(out_dir, spec.model, norm, spec.members, shards, spec.train.seed,
-                          store.sha256_file(scaler_path),
+                          store.sha256_file(data_dir / "scaler.json"),
                           {"kind": spec.name, "lambda": spec.train.lam,
                            "train": asdict(spec.train), "n_pairs": len(pairs),
                            "stride": spec.stride, "n_segments": spec.n_segments,

@@ -7,6 +7,7 @@ from the same starts.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -14,7 +15,11 @@ import torch
 
 from uam_pinn.data.pairs import pair_starts
 from uam_pinn.data.schema import FORCES_MOMENTS, STATE_DOTS, STATES
+from uam_pinn.data.validate import check_finite, load_scaler_json, open_segments
 from uam_pinn.models.pinn import Normalisation, PairBatch
+
+#: The columns of a processed split that training pairs read.
+COLUMNS = ("segment_id",) + STATES + STATE_DOTS + FORCES_MOMENTS
 
 
 @dataclass
@@ -92,3 +97,17 @@ def normalisation_from(scaler_json: dict, pairs: PairData,
     # A derivative constant over the training split gets scale 1 rather than ~0 (no overflow).
     scale = torch.where(scale > 0, scale, torch.ones_like(scale))
     return Normalisation(0.5 * (hi + lo), half, delta_std.clamp_min(1e-12), scale)
+
+
+def load_training_pairs(data_dir: Path, *, horizon_steps: int, stride: int,
+                        n_segments: int | None, residual_scale: str
+                        ) -> tuple[PairData, Normalisation]:
+    """The pairs of ``data_dir/train.parquet`` (checked: columns, finite values, its
+    ``scaler.json``) and their normalisation: what every one-step model trains on."""
+    train_path = data_dir / "train.parquet"
+    open_segments(train_path, COLUMNS)
+    df = pd.read_parquet(train_path, columns=list(COLUMNS))
+    check_finite(df, train_path, COLUMNS[1:])
+    scaler = load_scaler_json(data_dir / "scaler.json", df, train_path)
+    pairs = make_pairs(df, horizon_steps, stride, n_segments)
+    return pairs, normalisation_from(scaler, pairs, residual_scale)
