@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt_
+import hashlib
 import os
 import platform
 import subprocess
@@ -12,6 +13,8 @@ from pathlib import Path
 
 import psutil
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 def machine() -> str:
     """Date, CPU, core count, memory and Python of this machine, one line."""
@@ -19,6 +22,24 @@ def machine() -> str:
     return (f"{dt_.datetime.now().isoformat(timespec='seconds')}, "
             f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
             f"{mem:.0f} GiB, python {platform.python_version()}")
+
+
+def md5(path: Path) -> str:
+    """Hex md5 of the file's bytes (read whole)."""
+    return hashlib.md5(path.read_bytes()).hexdigest()
+
+
+def git_commit(dirty: bool = False) -> str:
+    """The repository's commit: ``git rev-parse --short HEAD``, or with ``dirty``
+    ``git describe --always --dirty`` (``-dirty`` appended for uncommitted changes);
+    "unknown" without git or outside a work tree."""
+    cmd = (["git", "describe", "--always", "--dirty"] if dirty
+           else ["git", "rev-parse", "--short", "HEAD"])
+    try:
+        return subprocess.run(cmd, cwd=ROOT, text=True, capture_output=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def measure(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> tuple[float, float]:

@@ -29,9 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -39,6 +37,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import git_commit, md5  # noqa: E402
 
 from uam_pinn import io
 from uam_pinn.data.schema import FORCES_MOMENTS, PLAN, STATES, TRUE_STATES
@@ -128,18 +129,6 @@ def limited_variants(base: ForecasterTrainConfig, seeds: int, n_segments: int
              base, seeds),
             (GREYBOX + tag, "the grey-box model on the same segments", nokin, seeds),
             (LAMBDA + tag, f"lambda = {LAM:g} x EoM on the same segments", base, seeds)]
-
-
-def _md5(path: Path) -> str:
-    return hashlib.md5(path.read_bytes()).hexdigest()
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _keep_segments(df: pd.DataFrame, n: int | None) -> pd.DataFrame:
@@ -259,8 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     cv_err = np.linalg.norm(cv.pos_mean - truth[..., 0:3], axis=-1)
     envelope = fcs.envelope_from(train)
     hs = [f"{h:g}" for h in proto.horizons_s]
-    provenance = {"commit": _commit(), "when": time.strftime("%Y-%m-%d"),
-                  "test_md5": _md5(paths["test"])[:12], "n_test_origins": len(origins)}
+    provenance = {"commit": git_commit(), "when": time.strftime("%Y-%m-%d"),
+                  "test_md5": md5(paths["test"])[:12], "n_test_origins": len(origins)}
 
     rows = []
     todo = [t for t in table if only is None or t[0] in only or t[0] not in kept]

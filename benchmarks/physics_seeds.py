@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import git_commit, md5  # noqa: E402
 
 from uam_pinn import io
 from uam_pinn.data.scaler import MinMaxScaler
@@ -61,18 +62,6 @@ def _with(raw: dict, overrides: dict) -> dict:
         section, key = dotted.split(".")
         out[section] = {**out[section], key: value}
     return out
-
-
-def _md5(path: Path) -> str:
-    return hashlib.md5(path.read_bytes()).hexdigest()
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run(params_path: Path, data_dir: Path, models_dir: Path, out_dir: Path, n_seeds: int,
@@ -131,8 +120,9 @@ def run(params_path: Path, data_dir: Path, models_dir: Path, out_dir: Path, n_se
                                                             row["mse_n"]["physics_free"])]
             doc_rows.append(row)
     bar.close()
-    doc = {"commit": _commit(), "data_md5": {"train": _md5(data_dir / "train.parquet"),
-                                             "test": _md5(data_dir / "test.parquet")},
+    doc = {"commit": git_commit(dirty=True),
+           "data_md5": {"train": md5(data_dir / "train.parquet"),
+                        "test": md5(data_dir / "test.parquet")},
            "seed_step": SEED_STEP, "eval_stride": stride, "tiny": tiny, "rows": doc_rows}
     io.write_json(out_dir / "extra_physics_seeds.json", doc)
     io.write_text(out_dir / "extra_physics_seeds.md", markdown(doc))

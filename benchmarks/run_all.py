@@ -1,6 +1,7 @@
 """Every benchmark in one command; rewrites reports/benchmarks.md.
 
-    python benchmarks/run_all.py                 # simulator, ensemble, serving, smoke pipeline
+    python benchmarks/run_all.py                 # simulator, ensemble, serving, forecast
+                                                 # latency, smoke pipeline
     python benchmarks/run_all.py --default-pipeline --scale 10000   # + every default stage
                                                  # (in place, ~40 min) + paper-scale data (~50 min)
     python benchmarks/run_all.py --tiny          # seconds-long versions (CI), nothing recorded
@@ -79,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     _run("bench_simulator.py", *common)
     _run("bench_ensemble.py", *common)
     _run("bench_serving.py", *common)
+    _run("bench_forecast.py", *common)
     _run("bench_stages.py", *common, *([] if args.tiny else ["--pipeline", "smoke"]))
     if args.default_pipeline:
         _run("bench_stages.py", "--pipeline", "default", "--out", str(out))
