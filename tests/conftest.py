@@ -109,28 +109,40 @@ from pipeline import _pipeline_source, make_pipeline_copy, smoke  # noqa: E402,F
 def pytest_collection_modifyitems(config, items) -> None:
     """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like).
 
-    Under pytest-xdist (``-n 2``, the default in pyproject.toml) the e2e tests that use the
-    session's smoke pipeline (``SMOKE_MODULES``) come first, so the worker that gets their
-    group (``pytest_xdist_make_scheduler`` below) starts on it at once while the other runs the
-    unit and integration tiers and then the other e2e files. Without xdist the order stays
-    unit, integration, e2e.
+    Under pytest-xdist (``-n 2``, the default in pyproject.toml) the longest work units come
+    first (``WORK_ORDER``): the smoke group (``SMOKE_MODULES``) and the reliability module, one
+    per worker, so that the two pipelines they build at the start run side by side; then the
+    other e2e files, the integration tier and the unit tier fill whichever worker frees first.
+    The scheduler keeps this order (``--no-loadscope-reorder`` in pyproject.toml: xdist would
+    otherwise sort the units by their number of tests, and the 1234 parametrised params checks
+    would go first). Without xdist the order stays unit, integration, e2e.
     """
-    on_smoke, rest, other_e2e = [], [], []
-    for item in items:
+    keyed = []
+    for i, item in enumerate(items):
         parts = Path(str(item.fspath)).relative_to(REPO_ROOT / "tests").parts
         if parts and parts[0] in ("integration", "e2e"):
             item.add_marker(getattr(pytest.mark, parts[0]))
-        group = _group_of(item.nodeid)
-        (on_smoke if group == SMOKE_GROUP else
-         other_e2e if parts and parts[0] == "e2e" else rest).append(item)
+        keyed.append((_rank(_group_of(item.nodeid), parts), i, item))
     if os.environ.get("PYTEST_XDIST_WORKER"):  # only workers collect under xdist
-        items[:] = on_smoke + rest + other_e2e
+        items[:] = [item for *_, item in sorted(keyed, key=lambda k: k[:2])]
 
 
-#: e2e modules that use the ``smoke`` pipeline (or its snapshot): one xdist work unit.
-SMOKE_MODULES = frozenset({"test_smoke.py", "test_reliability.py", "test_fresh_clone.py",
-                           "test_ray.py"})
+#: e2e modules that use the ``smoke`` pipeline's workspace: one xdist work unit.
+SMOKE_MODULES = frozenset({"test_smoke.py", "test_fresh_clone.py", "test_ray.py"})
 SMOKE_GROUP = "e2e-smoke"
+#: Work units scheduled first, longest first (measured: the smoke group ~15 min of one core,
+#: the reliability module ~13 min; it reads only the smoke pipeline's snapshot, which the
+#: ``smoke`` fixture shares between the workers).
+WORK_ORDER = (SMOKE_GROUP, "tests/e2e/test_reliability.py")
+#: Then by tier: the other e2e files, integration, unit.
+TIER_ORDER = ("e2e", "integration", "unit")
+
+
+def _rank(group: str, parts: tuple[str, ...]) -> int:
+    if group in WORK_ORDER:
+        return WORK_ORDER.index(group)
+    tier = parts[0] if parts and parts[0] in TIER_ORDER else "unit"
+    return len(WORK_ORDER) + TIER_ORDER.index(tier)
 
 
 def _group_of(nodeid: str) -> str:

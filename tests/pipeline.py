@@ -23,6 +23,7 @@ from typing import Any, Callable
 
 import pytest
 import yaml
+from filelock import FileLock
 
 #: Tiny values for the smoke run. Only keys that exist in the repo's params.yaml are
 #: overridden, so a renamed key cannot make the copy's params invalid by itself.
@@ -263,13 +264,50 @@ def make_pipeline_copy(_pipeline_source, subprocess_env
     return make
 
 
-@pytest.fixture(scope="session")
-def smoke(_pipeline_source, subprocess_env) -> dict[str, Any]:
-    """A git copy of the repo with tiny params after one ``dvc repro``; ``snapshot`` holds its
-    state right after that repro (tests later mutate the copy)."""
-    dest = _pipeline_source["tmp"].mktemp("smoke") / "repo"
-    info = _make_copy(dest, _pipeline_source["tree"], _pipeline_source["params"], subprocess_env)
-    repro = _run(["dvc", "repro"], info["root"], info["env"])
-    info["repro"] = repro
+def _build_smoke(dest: Path, source: dict[str, Any],
+                 subprocess_env: Callable[..., dict[str, str]]) -> dict[str, Any]:
+    info = _make_copy(dest, source["tree"], source["params"], subprocess_env)
+    info["repro"] = _run(["dvc", "repro"], info["root"], info["env"])
     info["snapshot"] = take_snapshot(info["root"], info["dvc_yaml"])
     return info
+
+
+def _dump_smoke(info: dict[str, Any], path: Path) -> None:
+    repro = info["repro"]
+    record = {**info, "root": str(info["root"]),
+              "repro": {"args": repro.args, "returncode": repro.returncode,
+                        "stdout": repro.stdout, "stderr": repro.stderr}}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record))
+    tmp.replace(path)
+
+
+def _load_smoke(path: Path) -> dict[str, Any]:
+    info = json.loads(path.read_text())
+    info["root"] = Path(info["root"])
+    info["repro"] = subprocess.CompletedProcess(**info["repro"])
+    return info
+
+
+@pytest.fixture(scope="session")
+def smoke(_pipeline_source, subprocess_env, tmp_path_factory, worker_id) -> dict[str, Any]:
+    """A git copy of the repo with tiny params after one ``dvc repro``; ``snapshot`` holds its
+    state right after that repro (tests later mutate the copy).
+
+    Built once per test session: under pytest-xdist the first worker that asks builds it
+    (under a file lock in the session's shared temp folder) and records it; the other worker
+    waits for the record and gets the same copy. Only the smoke work unit (conftest.py
+    ``SMOKE_MODULES``, one worker) may change the copy; tests elsewhere read ``snapshot``,
+    ``repro`` and ``dvc_yaml`` only."""
+    if worker_id == "master":  # no xdist
+        dest = _pipeline_source["tmp"].mktemp("smoke") / "repo"
+        return _build_smoke(dest, _pipeline_source, subprocess_env)
+    shared = tmp_path_factory.getbasetemp().parent / "smoke-pipeline"
+    record = shared / "smoke.json"
+    with FileLock(str(shared) + ".lock"):
+        if record.is_file():
+            return _load_smoke(record)
+        shared.mkdir(exist_ok=True)
+        info = _build_smoke(shared / "repo", _pipeline_source, subprocess_env)
+        _dump_smoke(info, record)
+        return info

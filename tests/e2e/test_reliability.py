@@ -3,11 +3,14 @@
 - two clean pipelines give the same bytes (up to named timing values);
 - changing one param makes DVC rerun exactly the stages that depend on it;
 - SIGKILL of every stage at a random moment never leaves an output that looks complete but is
-  not, never lets a downstream stage run, and the rerun ends with the clean pipeline's outputs.
+  not, never lets a downstream stage run, and the rerun ends with the clean pipeline's outputs;
+- the README's sharing commands (dvc push to a remote, clone, dvc pull) on the second copy.
 
 The first clean pipeline is the session's ``smoke`` copy (pipeline.py) and its snapshot, taken
 right after its ``dvc repro``; the others are independent copies with the same code and params
 (``make_pipeline_copy``). A second ``dvc repro`` being a no-op is checked in test_smoke.py.
+This module is its own xdist work unit: it reads only the smoke pipeline's snapshot, which the
+``smoke`` fixture shares with the worker that runs test_smoke.py.
 """
 
 from __future__ import annotations
@@ -29,7 +32,15 @@ import pandas as pd
 import psutil
 import pytest
 import yaml
-from pipeline import _entries, _ok, _run, dvc_status, md5_file, output_md5s, take_snapshot
+from pipeline import (
+    _entries,
+    _ok,
+    _run,
+    dvc_status,
+    md5_file,
+    output_md5s,
+    take_snapshot,
+)
 
 #: Metrics keys that measure the machine, not the result: wall times of stages and fits, predict
 #: times and per-second rates. They are the only metrics keys that differ between two clean runs
@@ -389,6 +400,38 @@ def test_changing_one_param_reruns_exactly_the_stages_that_depend_on_it(
             (root / "params.yaml").write_text(text)
     # dry run: restoring the value restores a clean status; real repro: clean at the new value
     assert dvc_status(root, env) == {}
+
+
+# --- (d) sharing results through a DVC remote ------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.timeout(580)
+def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(second_started,
+                                                             tmp_path: Path) -> None:
+    """The README's sharing commands: a directory remote, `dvc push` of a clean smoke
+    pipeline's outputs (the second clean copy, after the param tests above left it clean at
+    their changed value), a fresh `git clone` and `dvc pull` there, after which `dvc status` is
+    clean without recomputing anything (no stage runs: the lock's outputs are in place)."""
+    second = _second(second_started)
+    root, env = second["root"], second["env"]
+    assert dvc_status(root, env) == {}, "the copy is not clean"
+    store = tmp_path / "dvc-store"
+    git = ["git", "-c", "commit.gpgsign=false"]
+    _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], root, env))
+    _ok(_run(git + ["checkout", "-q", "-b", "shared-results"], root, env))
+    # as in the repository: params, dvc.lock and the small report files (cache: false) in git
+    _ok(_run(git + ["add", "params.yaml", "dvc.lock", ".dvc/config", "reports"], root, env))
+    _ok(_run(git + ["commit", "-q", "-m", "results"], root, env))
+    _ok(_run(["dvc", "push"], root, env))
+    assert any(store.rglob("*")), "nothing pushed"
+    clone = tmp_path / "clone"
+    _ok(_run(["git", "clone", "-q", str(root), str(clone)], tmp_path, env))
+    assert not (clone / "data" / "processed" / "train.parquet").exists()
+    _ok(_run(["dvc", "pull"], clone, env))
+    assert (clone / "data" / "processed" / "train.parquet").is_file()
+    assert dvc_status(clone, env) == {}
+    assert md5_file(clone / "data" / "raw" / "segments.parquet") == md5_file(
+        root / "data" / "raw" / "segments.parquet")
 
 
 # --- (b) SIGKILL at random moments -----------------------------------------------------------

@@ -20,7 +20,7 @@ import yaml
 
 # The copy-and-repro machinery and the session-scoped ``smoke`` fixture (with its snapshot) live
 # in pipeline.py, shared with test_reliability.py; the fixture reaches this module via conftest.py.
-from pipeline import _entries, _ok, _run, _runs, dvc_status, md5_file, wait_until_up
+from pipeline import _entries, _ok, _run, _runs, dvc_status, wait_until_up
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
 
@@ -327,32 +327,6 @@ def test_mlflow_server_over_the_smoke_db_shows_runs_and_serves_the_model(
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
-
-
-def test_push_to_a_shared_remote_and_pull_into_a_fresh_clone(make_pipeline_copy,
-                                                             tmp_path: Path) -> None:
-    """The README's sharing commands: a directory remote, `dvc push` of a clean smoke
-    pipeline's outputs, a fresh `git clone` and `dvc pull` there, after which `dvc status` is
-    clean without recomputing anything (no stage runs: the lock's outputs are in place)."""
-    root, env = make_pipeline_copy("remote")
-    _ok(_run(["dvc", "repro"], root, env, timeout=900))
-    store = tmp_path / "dvc-store"
-    git = ["git", "-c", "commit.gpgsign=false"]
-    _ok(_run(["dvc", "remote", "add", "-d", "shared", str(store)], root, env))
-    _ok(_run(git + ["checkout", "-q", "-b", "shared-results"], root, env))
-    # as in the repository: dvc.lock and the small report files (cache: false) in git
-    _ok(_run(git + ["add", "dvc.lock", ".dvc/config", "reports"], root, env))
-    _ok(_run(git + ["commit", "-q", "-m", "results"], root, env))
-    _ok(_run(["dvc", "push"], root, env))
-    assert any(store.rglob("*")), "nothing pushed"
-    clone = tmp_path / "clone"
-    _ok(_run(["git", "clone", "-q", str(root), str(clone)], tmp_path, env))
-    assert not (clone / "data" / "processed" / "train.parquet").exists()
-    _ok(_run(["dvc", "pull"], clone, env))
-    assert (clone / "data" / "processed" / "train.parquet").is_file()
-    assert dvc_status(clone, env) == {}
-    assert md5_file(clone / "data" / "raw" / "segments.parquet") == md5_file(
-        root / "data" / "raw" / "segments.parquet")
 
 
 def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:
