@@ -46,6 +46,7 @@ from uam_pinn.models import naive, store
 from uam_pinn.pipeline import train_config
 from uam_pinn.pipeline.params import parse_params
 from uam_pinn.training import ensemble as fit
+from uam_pinn.training import gmr as gmr_training
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 STAGES = REPO_ROOT / "stages"
@@ -116,7 +117,11 @@ def build_world(root: Path) -> Path:
     _train(train_config.pinn_spec(params), data, models / "pinn", root / "ckpt")
     for spec in (train_config.physics_free_spec(params), train_config.standard_nn_spec(params)):
         _train(spec, data, models / "baselines" / spec.name, root / "ckpt")
-    train_gmr = _load_stage("train_baselines").train_gmr
+    gmr_config = _load_stage("train_baselines").gmr_config  # as the train_gmr stage builds it
+
+    def train_gmr(p, data_dir: Path, out: Path) -> None:
+        gmr_training.train_gmr(data_dir, config=gmr_config(p)).save(out)
+
     train_gmr(params, data, models / "baselines" / "gmr")
     for model in (naive.Persistence(1), naive.ConstantVelocity(DT, 1)):
         naive.save(models / "baselines" / model.name, model)
