@@ -26,9 +26,6 @@ import inspect
 import json
 import math
 import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -37,12 +34,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
-import requests
 import torch
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, update_section  # noqa: E402
+from common import machine, scoring_server, update_section  # noqa: E402
 
 from uam_pinn.data.schema import PLAN, STATES
 from uam_pinn.models import forecaster as fcm
@@ -146,12 +142,6 @@ def in_process(model: fcm.Forecaster, pool: list, horizons_s: list[float], n: in
                          items, warmup))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup: int) -> dict:
     """p50 / p99 / max (ms) of ``n`` sequential single-history requests to
     ``models:/uam-pinn-forecaster@champion`` behind ``mlflow models serve``, end to end."""
@@ -167,26 +157,8 @@ def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup:
         example = pd.DataFrame(pool[0][0], columns=list(STATES))
         model_uri = forecasts.log_forecaster(run, uri, model_dir, example)
         serving.register_and_promote(model_uri, uri, 0.0, run, kind=serving.FORECASTER)
-        port, log_path = _free_port(), Path(tmp) / "serve.log"
-        with open(log_path, "w") as log:
-            proc = subprocess.Popen(
-                [str(Path(sys.executable).parent / "mlflow"), "models", "serve", "-m",
-                 f"models:/{serving.FORECASTER.name}@{serving.CHAMPION}", "--env-manager",
-                 "local", "-h", "127.0.0.1", "-p", str(port)], stdout=log,
-                stderr=subprocess.STDOUT, start_new_session=True,
-                env={**os.environ, "MLFLOW_TRACKING_URI": uri})
-        url = f"http://127.0.0.1:{port}"
-        try:
-            session = requests.Session()
-            for _ in range(240):
-                try:
-                    if session.get(f"{url}/ping", timeout=1).status_code == 200:
-                        break
-                except requests.ConnectionError:
-                    pass
-                time.sleep(0.5)
-            else:
-                raise RuntimeError(f"server did not start: {log_path.read_text()[-2000:]}")
+        with scoring_server(f"models:/{serving.FORECASTER.name}@{serving.CHAMPION}", uri,
+                            Path(tmp) / "serve.log") as (url, session):
             headers = {"Content-Type": "application/json"}
             bodies = [json.dumps({"dataframe_split": {"columns": list(STATES),
                                                       "data": pool[i % len(pool)][0].tolist()},
@@ -200,9 +172,6 @@ def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup:
                 session.post(f"{url}/invocations", data=b, headers=headers).raise_for_status()
 
             return _stats(_timed(post, bodies, warmup))
-        finally:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=30)
 
 
 def _verdict(what: str, p99: float, target: float) -> str:

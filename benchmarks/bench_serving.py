@@ -18,19 +18,15 @@ import datetime as dt_
 import json
 import os
 import platform
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-import requests
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import update_section  # noqa: E402
+from common import scoring_server, update_section  # noqa: E402
 
 from uam_pinn.data.schema import STATES  # noqa: E402
 from uam_pinn.models import store  # noqa: E402
@@ -56,12 +52,6 @@ def tiny_model(directory: Path, members: int = 4) -> Path:
     return directory
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def states(n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     s = rng.normal(size=(n, 12))
@@ -85,25 +75,8 @@ def bench(model_dir: Path, n_single: int, n_batch: int, batch: int) -> dict:
         run = MlflowClient(uri).create_run(exp, run_name="bench_serving").info.run_id
         model_uri = serving.log_ensemble(run, uri, model_dir, states(2))
         serving.register_and_promote(model_uri, uri, 0.0, run)
-        port = _free_port()
-        log = open(Path(tmp) / "serve.log", "w")
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "mlflow"), "models", "serve", "-m",
-             f"models:/{serving.REGISTERED_NAME}@{serving.CHAMPION}", "--env-manager", "local",
-             "-h", "127.0.0.1", "-p", str(port)], stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
-        url = f"http://127.0.0.1:{port}"
-        try:
-            session = requests.Session()
-            for _ in range(240):
-                try:
-                    if session.get(f"{url}/ping", timeout=1).status_code == 200:
-                        break
-                except requests.ConnectionError:
-                    pass
-                time.sleep(0.5)
-            else:
-                raise RuntimeError(f"server did not start: {(Path(tmp) / 'serve.log').read_text()[-2000:]}")
+        with scoring_server(f"models:/{serving.REGISTERED_NAME}@{serving.CHAMPION}", uri,
+                            Path(tmp) / "serve.log") as (url, session):
             headers = {"Content-Type": "application/json"}
             one = [body(states(1, seed=i)) for i in range(n_single)]
             for b in one[:20]:  # warm-up
@@ -118,9 +91,6 @@ def bench(model_dir: Path, n_single: int, n_batch: int, batch: int) -> dict:
             for _ in range(n_batch):
                 session.post(f"{url}/invocations", data=big, headers=headers).raise_for_status()
             throughput = batch * n_batch / (time.perf_counter() - t0)
-        finally:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=30)
     local = load_predictor(model_dir)
     s1 = states(1)
     for _ in range(20):

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt_
 import hashlib
 import os
 import platform
+import signal
+import socket
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import psutil
+import requests
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,3 +80,35 @@ def update_section(path: Path, name: str, body: str) -> None:
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
     path.write_text(text)
+
+
+@contextlib.contextmanager
+def scoring_server(model_uri: str, tracking_uri: str, log_path: Path):
+    """``mlflow models serve --env-manager local`` of ``model_uri`` on a free 127.0.0.1 port
+    (its output in ``log_path``); yields ``(url, session)`` once ``/ping`` answers (up to
+    120 s), a keep-alive ``requests.Session``; the server's process group is stopped on exit."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(
+            [str(Path(sys.executable).parent / "mlflow"), "models", "serve", "-m", model_uri,
+             "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port)], stdout=log,
+            stderr=subprocess.STDOUT, start_new_session=True,
+            env={**os.environ, "MLFLOW_TRACKING_URI": tracking_uri})
+    url = f"http://127.0.0.1:{port}"
+    try:
+        session = requests.Session()
+        for _ in range(240):
+            try:
+                if session.get(f"{url}/ping", timeout=1).status_code == 200:
+                    break
+            except requests.ConnectionError:
+                pass
+            time.sleep(0.5)
+        else:
+            raise RuntimeError(f"server did not start: {log_path.read_text()[-2000:]}")
+        yield url, session
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
