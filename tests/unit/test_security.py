@@ -396,8 +396,9 @@ def test_started_servers_bind_loopback() -> None:
         text = path.read_text()
         assert "0.0.0.0" not in text or path.name == "test_security.py", f"{path}: 0.0.0.0"
         found += [(str(path.relative_to(REPO)), argv) for argv in started_servers(text)]
-    # the serving benchmark, the serving test and the smoke test's tracking server
-    assert {"benchmarks/bench_serving.py", "tests/e2e/test_serving.py",
+    # the benchmarks' scoring server (common.scoring_server, used by bench_serving and
+    # bench_forecast), the serving test and the smoke test's tracking server
+    assert {"benchmarks/common.py", "tests/e2e/test_serving.py",
             "tests/e2e/test_smoke.py"} <= {f for f, _ in found}, found
     bad = []
     for name, argv in found:
