@@ -83,6 +83,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
     params:  # what changes the bytes: never workers, executor, Ray or chunking settings
       - base
@@ -134,6 +135,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/raw/segments.parquet
       - data/raw/ood.parquet
@@ -192,6 +194,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
@@ -245,6 +248,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
@@ -294,6 +298,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
@@ -343,6 +348,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
@@ -395,6 +401,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/scaler.json
@@ -429,6 +436,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
@@ -471,6 +479,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
@@ -524,6 +533,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/test.parquet
       - data/processed/ood.parquet
@@ -619,6 +629,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - data/processed/train.parquet
       - data/processed/val.parquet
@@ -665,6 +676,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/io.py
       - src/uam_pinn/errors.py
@@ -711,6 +723,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/io.py
       - src/uam_pinn/errors.py
@@ -751,6 +764,7 @@ stages:
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - models/pinn
       - models/forecaster
@@ -780,6 +794,7 @@ stages:
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - reports/metrics/simulate.json
       - reports/metrics/preprocess.json
@@ -818,6 +833,7 @@ stages:
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/pipeline/params.py
       - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
       - src/uam_pinn/pipeline/tracking/restore.py
       - src/uam_pinn/serving/registry.py

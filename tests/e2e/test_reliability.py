@@ -24,6 +24,7 @@ import re
 import shlex
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -500,6 +501,29 @@ def _lock_stages(root: Path) -> dict[str, Any]:
     return (data or {}).get("stages") or {}
 
 
+def _cut_lock(root: Path, env: dict[str, str]) -> str | None:
+    """The one-line reason DVC refuses dvc.lock (``dvc status`` fails on it), or None.
+
+    DVC (3.67) rewrites dvc.lock in place (``open(path, "w+")`` in
+    ``dvc/utils/serialize/_common.py``), so a SIGKILL during that write leaves a prefix of it.
+    Most prefixes still validate (the entry cut short reads as changed); some do not."""
+    res = _run(["dvc", "status", "--json"], root, env)
+    out = res.stdout + res.stderr
+    if res.returncode == 0:
+        return None
+    assert "dvc.lock" in out, f"dvc status failed, not on dvc.lock:\n{out[-3000:]}"
+    return next(line.strip() for line in out.splitlines() if "dvc.lock" in line)
+
+
+def _repair_lock(root: Path, env: dict[str, str]) -> str:
+    """The README's repair (``python -m uam_pinn.pipeline.lockfile``); after it DVC must
+    accept dvc.lock. Returns what the repair said."""
+    said = _ok(_run([sys.executable, "-m", "uam_pinn.pipeline.lockfile"], root, env)).strip()
+    assert "put back the copy" in said, said
+    assert _cut_lock(root, env) is None, f"after the repair DVC still refuses dvc.lock: {said}"
+    return said
+
+
 def _lock_matches_workspace(root: Path, stage: str, entry: dict[str, Any]) -> list[str]:
     """Outputs dvc.lock records for a stage are on disk with those hashes (files directly,
     directories through the .dir listing in the DVC cache)."""
@@ -612,6 +636,11 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     keeps its complete entry; dvc status must flag it).
     DVC leaves the killed process's entries in .dvc/tmp/rwlock; the next run drops those it
     meets ("had been killed. Auto removed it from the lock file"), so no manual step is needed.
+    The one exception is DVC's own: a kill while DVC rewrites dvc.lock in place (between two
+    stages) leaves a prefix of it. Where DVC still accepts it, only its last entry may be cut
+    short, and DVC must see that stage as changed; where DVC refuses it, the README's repair
+    (``python -m uam_pinn.pipeline.lockfile``) must make it one DVC accepts. That repair is also
+    shown once at the end on a deliberately cut lock: the next run reruns no stage.
     """
     _ok(smoke["repro"])
     snap = smoke["snapshot"]
@@ -631,6 +660,8 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     # Stages killed earlier: stale until a run completes them (a forced ``-s`` run of another
     # stage leaves them so).
     stale: set[str] = set()
+    cut_locks: list[str] = []  # kills that cut dvc.lock so that DVC refuses it
+    cut_entries: list[str] = []  # kills that cut the last entry of dvc.lock short
     t0 = time.monotonic()
 
     for attempt in range(3 * len(stages)):
@@ -672,18 +703,32 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
                 break
             time.sleep(0.1)
         assert not alive, f"{where}: processes survive the SIGKILL of the group: {alive}"
+        cut = None if at is not None else _cut_lock(root, env)
+        if cut is not None:
+            # DVC was killed while it rewrote dvc.lock in place: the README's repair puts back
+            # the copy the last stage saved at its start.
+            said = _repair_lock(root, env)
+            cut_locks.append(f"kill {attempt}: {cut}")
+            print(f"{where}: DVC refuses the dvc.lock it was writing ({cut}); {said}")
         lock_after = _lock_stages(root)
         if at is not None and lock_after.get(at) != lock_before.get(at):
             at = None  # it ended and DVC recorded it in the last milliseconds: not killed
         status = dvc_status(root, env)
+        # Killed between stages, DVC may have been cut while it rewrote dvc.lock in place: the
+        # file is then a prefix of the one it was writing, so only its last entry can be cut
+        # short, and DVC must see that one as changed (the next run restores it).
+        last = list(lock_after)[-1] if at is None and lock_after else None
         for s, entry in lock_after.items():
             if s == at:  # dvc.lock keeps its last complete run (if any): DVC must see it stale
                 assert s in status, f"{where}: dvc status does not flag the killed stage {s}"
                 continue
             if s in stale and s in status:  # killed earlier, not rerun since: still stale
                 continue
-            stale.discard(s)  # (rerun since, so it must match dvc.lock like any other stage)
             problems = _lock_matches_workspace(root, s, entry)
+            if problems and s == last and s in status:
+                cut_entries.append(f"kill {attempt}: {s}")
+                continue
+            stale.discard(s)  # (rerun since, so it must match dvc.lock like any other stage)
             assert not problems, f"{where}: {problems}"
         rwlock = root / ".dvc" / "tmp" / "rwlock"
         if rwlock.is_file() and json.loads(rwlock.read_text() or "{}") not in ({}, {
@@ -722,6 +767,21 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
 
     final = _run(["dvc", "repro"], root, env)
     _ok(final)
+    # The README's repair of a dvc.lock that DVC refuses, shown on every run (a kill lands in
+    # DVC's write only by chance): the complete lock cut inside the last output entry of its
+    # last stage, as a SIGKILL during DVC's write leaves it. The repair puts back the copy the
+    # last stage saved at its start, and the next run reruns nothing but what that stage
+    # recorded (here: the always-changed last stage).
+    lock = root / "dvc.lock"
+    text = lock.read_text()
+    lock.write_text(text[: text.rindex("\n    - path: ") + len("\n    - pa")])
+    assert _cut_lock(root, env) is not None, "a dvc.lock cut inside an output entry: DVC refused it before"
+    _repair_lock(root, env)
+    after_repair = _run(["dvc", "repro"], root, env)
+    _ok(after_repair)
+    ran = [s for s in stages if not dvc_yaml["stages"][s].get("always_changed")
+           and f"Stage '{s}' didn't change, skipping" not in after_repair.stdout]
+    assert not ran, f"after the repair of a cut dvc.lock these stages ran again: {ran}"
     assert "Unable to acquire lock" not in final.stdout + final.stderr + log.read_text()
     problems, timing_only = _compare_to_snapshot(snap, root, ())
     # The model registry is state outside the repository: a register stage killed after it
@@ -763,7 +823,8 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     print(f"kills took {kill_s:.0f} s, final repro {time.monotonic() - t0 - kill_s:.0f} s; "
           f"equal up to timing only: {sorted(timing_only)}; temp files seen in outputs: "
           f"{sorted(tmp_seen)}; temp files left in data/models/reports: {leftovers}; "
-          f"rwlock after kills: {stale_locks}")
+          f"rwlock after kills: {stale_locks}; dvc.lock cut by a kill, refused by DVC: "
+          f"{cut_locks}, last entry cut short: {cut_entries}")
 
 
 def test_the_checks_catch_partial_files_and_non_timing_changes(tmp_path: Path) -> None:

@@ -10,7 +10,12 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from test_forecaster import transform, turning_history, zero_residual_model
+from test_forecaster import (
+    random_forecaster,
+    transform,
+    turning_history,
+    zero_residual_model,
+)
 
 from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
 from uam_pinn.models import forecaster as fc
@@ -316,3 +321,37 @@ def test_zero_residual_with_the_plan_prior_follows_the_plan_exactly() -> None:
 def test_plan_prior_needs_zero_and_the_step_among_the_lookaheads() -> None:
     with pytest.raises(ValueError, match="plan_prior needs 0 and step_s"):
         FeatureConfig(plan_lookahead_s=(0.0, 0.5), plan_prior=True)
+
+
+@pytest.mark.parametrize("kind", ["plain", "kinematic_prior", "plan", "plan_prior"])
+def test_inference_rollout_follows_the_training_unroll(kind: str) -> None:
+    # Two independent chains over the same frame algebra: the rollout (numpy, the forecaster's
+    # inference path) and the training unroll (torch, the multi-step loss) must give the same
+    # mean path, step for step, for 20 learned steps. Fails if either leaves out or reorders a
+    # part of the step (normalisation, prior, composition, buffer shift, plan points).
+    import copy
+
+    from uam_pinn.training.forecaster import unroll_loss
+
+    base = plan_forecaster(seed=3) if kind.startswith("plan") else random_forecaster(seed=3)
+    feature = {"plain": FeatureConfig(), "kinematic_prior": FeatureConfig(kinematic_prior=True),
+               "plan": FeatureConfig(plan_lookahead_s=LOOK),
+               # three plan points, like LOOK (the same number of features), 0 and the step
+               "plan_prior": FeatureConfig(plan_lookahead_s=(0.0, 0.1, 1.0), plan_prior=True),
+               }[kind]
+    model = Forecaster(feature, base.net, base.head, base.norm)
+    hist = turning_history(4, seed=11)
+    n_steps = 20
+    plan = plan_of(hist, 4.0, seed=5) if feature.uses_plan else None
+    got = model.rollout(hist, [feature.step_s * (k + 1) for k in range(n_steps)],
+                        sample_aleatoric=False, flight_plan=plan).mean  # (N, 20, 12)
+    head64 = copy.deepcopy(model.head).double()
+    norm64 = model.norm.to(torch.float64)
+    buf = torch.from_numpy(fc.subsample(hist, feature))
+    pts = None if plan is None else torch.from_numpy(fc.plan_points(plan, feature, n_steps))
+    with torch.no_grad():
+        states = unroll_loss(head64, norm64, buf, torch.zeros(4, n_steps, 12, dtype=torch.float64),
+                             plan=pts, feature=feature, return_states=True)["states"]
+    want = states[:, :, 1:].mean(0).numpy()  # the members' mean, as the rollout's mean
+    assert np.abs(want - hist[:, -1:, :]).max() > 1.0  # the path moves (not a trivial match)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)

@@ -24,7 +24,9 @@ differences (``local_increment``); with ``FeatureConfig.kinematic_prior`` only i
 ``kinematic_step`` (the step the current body velocity and rates would give). ``compose`` is its exact inverse: the position increment is
 rotated back with the exact rotation by the current psi and added. Inference runs in float64
 (a float64 copy of the trained float32 weights), so a 5 km shift changes the forecast by
-about 1e-10 ft rather than float32's 1e-3 ft.
+about 1e-10 ft rather than float32's 1e-3 ft. The frame algebra below is written once for numpy
+arrays and torch tensors: training runs it in torch (with gradients), rollouts in numpy (a
+quarter of torch's per-call cost on these small arrays), the network in torch either way.
 
 Rollouts: one path per member; each step adds the member's mean increment plus (optionally) a
 draw from its predicted variance, appends the new state to the buffer and drops the oldest.
@@ -58,7 +60,8 @@ from uam_pinn.models.store import (
     save_tensors,
     tensor_digest,
 )
-from uam_pinn.physics.frames import body_to_ned, euler_rates
+from uam_pinn.physics.backend import namespace
+from uam_pinn.physics.frames import Array, body_to_ned, euler_rates
 
 FORMAT = "forecaster-v1"
 WEIGHTS = "forecaster.safetensors"
@@ -161,46 +164,66 @@ def _whole(value: float, unit: float) -> bool:
 
 
 # --------------------------------------------------------------------------- frame algebra
-def buffer_features(buffer: torch.Tensor) -> torch.Tensor:
-    """Own-frame features (..., K * 15) of buffers (..., K, 12), latest state last."""
+def _stack(xs: Sequence[Array], axis: int = -1) -> Array:
+    """Stack along the last axis with the library of the first element (numpy or torch).
+    Unlike ``physics.backend.stack`` no layout trick: these arrays are small and many-axis,
+    where one plain stack is the cheapest (each frame-algebra call runs once per learned
+    step of a rollout)."""
+    if isinstance(xs[0], torch.Tensor):
+        return torch.stack(list(xs), dim=axis)
+    return np.stack(xs, axis=axis)
+
+
+def _cat(parts: Sequence[Array]) -> Array:
+    """Concatenate along the last axis (numpy or torch, see ``_stack``)."""
+    if isinstance(parts[0], torch.Tensor):
+        return torch.cat(list(parts), dim=-1)
+    return np.concatenate(parts, axis=-1)
+
+
+def buffer_features(buffer: Array) -> Array:
+    """Own-frame features (..., K * 15) of buffers (..., K, 12), latest state last (numpy
+    arrays or torch tensors, like every function of this section)."""
+    xp = namespace(buffer)
     last = buffer[..., -1:, :]
     psi_l = last[..., 11]
-    c, s = torch.cos(psi_l), torch.sin(psi_l)
+    c, s = xp.cos(psi_l), xp.sin(psi_l)
     dx = buffer[..., 0] - last[..., 0]
     dy = buffer[..., 1] - last[..., 1]
     dz = buffer[..., 2] - last[..., 2]
     dpsi = buffer[..., 11] - psi_l
     phi, theta = buffer[..., 9], buffer[..., 10]
-    per = torch.stack([c * dx + s * dy, -s * dx + c * dy, dz, torch.sin(dpsi), torch.cos(dpsi),
-                       torch.sin(phi), torch.cos(phi), torch.sin(theta), torch.cos(theta)], -1)
-    per = torch.cat([per, buffer[..., 3:9]], -1)
-    return per.flatten(-2)
+    per = _stack([c * dx + s * dy, -s * dx + c * dy, dz, xp.sin(dpsi), xp.cos(dpsi),
+                 xp.sin(phi), xp.cos(phi), xp.sin(theta), xp.cos(theta)], -1)
+    per = _cat([per, buffer[..., 3:9]])
+    return per.reshape(*per.shape[:-2], -1)
 
 
-def plan_features(state: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+def plan_features(state: Array, points: Array) -> Array:
     """Own-frame features (..., L * 8) of flight-plan points (..., L, 7) seen from states
     (..., 12): planned position minus the state's, rotated by -psi horizontally (z relative);
     planned NED velocity rotated by -psi (vd as it is); sin/cos of planned minus actual
     heading. Shift- and heading-invariant like ``buffer_features``."""
+    xp = namespace(state)
     psi = state[..., 11:12]
-    c, s = torch.cos(psi), torch.sin(psi)
+    c, s = xp.cos(psi), xp.sin(psi)
     dx = points[..., 0] - state[..., 0:1]
     dy = points[..., 1] - state[..., 1:2]
     dz = points[..., 2] - state[..., 2:3]
     vn, ve = points[..., 3], points[..., 4]
     dpsi = points[..., 6] - psi
-    per = torch.stack([c * dx + s * dy, -s * dx + c * dy, dz, c * vn + s * ve, -s * vn + c * ve,
-                       points[..., 5], torch.sin(dpsi), torch.cos(dpsi)], -1)
-    return per.flatten(-2)
+    per = _stack([c * dx + s * dy, -s * dx + c * dy, dz, c * vn + s * ve, -s * vn + c * ve,
+                 points[..., 5], xp.sin(dpsi), xp.cos(dpsi)], -1)
+    return per.reshape(*per.shape[:-2], -1)
 
 
-def step_inputs(buffer: torch.Tensor, points: torch.Tensor | None) -> torch.Tensor:
+def step_inputs(buffer: Array, points: Array | None) -> Array:
     """The network's raw input (..., F): buffer features, then the plan features of
     ``points`` (..., L, 7) seen from the buffer's latest state (None: no plan input)."""
     feats = buffer_features(buffer)
     if points is None:
         return feats
-    return torch.cat([feats, plan_features(buffer[..., -1, :], points)], -1)
+    return _cat([feats, plan_features(buffer[..., -1, :], points)])
 
 
 def plan_points(plan: np.ndarray, config: FeatureConfig, n_steps: int) -> np.ndarray:
@@ -213,19 +236,20 @@ def plan_points(plan: np.ndarray, config: FeatureConfig, n_steps: int) -> np.nda
     return plan[..., np.minimum(idx, n_p - 1), :]
 
 
-def kinematic_step(base: torch.Tensor, dt_s: float) -> torch.Tensor:
+def kinematic_step(base: Array, dt_s: float) -> Array:
     """Local-frame increment (..., 12) over ``dt_s`` if the body velocity and rates of ``base``
     (..., 12) held (one Euler step of the kinematics, no forces): position = dt x the body
     velocity rotated into the heading-aligned level frame (``physics.frames.body_to_ned`` with
     psi = 0), phi theta psi = dt x ``physics.frames.euler_rates``; u v w p q r unchanged. Uses no
     absolute x, y or psi, so the forecaster stays equivariant."""
+    xp = namespace(base)
     phi, theta = base[..., 9], base[..., 10]
-    pos = body_to_ned(base[..., 3:6], phi, theta, torch.zeros_like(phi))
-    rates = torch.stack(euler_rates(base[..., 6], base[..., 7], base[..., 8], phi, theta), -1)
-    return torch.cat([pos * dt_s, torch.zeros_like(base[..., 3:9]), rates * dt_s], -1)
+    pos = body_to_ned(base[..., 3:6], phi, theta, xp.zeros_like(phi))
+    rates = _stack(euler_rates(base[..., 6], base[..., 7], base[..., 8], phi, theta), -1)
+    return _cat([pos * dt_s, xp.zeros_like(base[..., 3:9]), rates * dt_s])
 
 
-def plan_step(base: torch.Tensor, points: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
+def plan_step(base: Array, points: Array, config: FeatureConfig) -> Array:
     """Local-frame increment (..., 12) the plan makes over one step: the planned position at
     +step_s minus that at +0 (plan points (..., L, 7) of ``plan_features``), rotated by
     -psi(base) horizontally, and the planned heading change; the other states unchanged."""
@@ -233,15 +257,16 @@ def plan_step(base: torch.Tensor, points: torch.Tensor, config: FeatureConfig) -
     i0 = next(i for i, v in enumerate(look) if abs(v) < 1e-12)
     i1 = next(i for i, v in enumerate(look) if abs(v - config.step_s) < 1e-9)
     d = points[..., i1, :] - points[..., i0, :]
+    xp = namespace(base)
     psi = base[..., 11]
-    c, s = torch.cos(psi), torch.sin(psi)
-    zeros = torch.zeros_like(base[..., 3:11])
-    return torch.cat([torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1],
-                                   d[..., 2]], -1), zeros, d[..., 6:7]], -1)
+    c, s = xp.cos(psi), xp.sin(psi)
+    zeros = xp.zeros_like(base[..., 3:11])
+    return _cat([_stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1],
+                          d[..., 2]], -1), zeros, d[..., 6:7]])
 
 
-def prior_increment(base: torch.Tensor, config: FeatureConfig,
-                    points: torch.Tensor | None = None) -> torch.Tensor | float:
+def prior_increment(base: Array, config: FeatureConfig,
+                    points: Array | None = None) -> Array | float:
     """The part of the local increment the network does not learn: with ``config.plan_prior``
     the plan's motion over the step (``plan_step`` of ``points``), else with
     ``config.kinematic_prior`` ``kinematic_step`` over one learned step, else 0."""
@@ -250,22 +275,24 @@ def prior_increment(base: torch.Tensor, config: FeatureConfig,
     return kinematic_step(base, config.step_s) if config.kinematic_prior else 0.0
 
 
-def local_increment(base: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
+def local_increment(base: Array, nxt: Array) -> Array:
     """Local-frame increment (..., 12) from states ``base`` to ``nxt`` (..., 12): position
     difference rotated by -psi(base) horizontally, plain differences for the rest."""
+    xp = namespace(base)
     psi = base[..., 11]
-    c, s = torch.cos(psi), torch.sin(psi)
+    c, s = xp.cos(psi), xp.sin(psi)
     d = nxt - base
-    return torch.cat([torch.stack([c * d[..., 0] + s * d[..., 1],
-                                   -s * d[..., 0] + c * d[..., 1]], -1), d[..., 2:]], -1)
+    return _cat([_stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1),
+                   d[..., 2:]])
 
 
-def compose(base: torch.Tensor, inc: torch.Tensor) -> torch.Tensor:
+def compose(base: Array, inc: Array) -> Array:
     """The state after a local increment (exact inverse of ``local_increment``)."""
+    xp = namespace(base)
     psi = base[..., 11]
-    c, s = torch.cos(psi), torch.sin(psi)
-    dxy = torch.stack([c * inc[..., 0] - s * inc[..., 1], s * inc[..., 0] + c * inc[..., 1]], -1)
-    return torch.cat([base[..., :2] + dxy, base[..., 2:] + inc[..., 2:]], -1)
+    c, s = xp.cos(psi), xp.sin(psi)
+    dxy = _stack([c * inc[..., 0] - s * inc[..., 1], s * inc[..., 0] + c * inc[..., 1]], -1)
+    return _cat([base[..., :2] + dxy, base[..., 2:] + inc[..., 2:]])
 
 
 def subsample(history: np.ndarray | torch.Tensor, config: FeatureConfig):
@@ -381,6 +408,8 @@ class Forecaster:
         self.info = dict(info or {})
         self._head64: GaussianHead | None = None
         self._norm64 = norm.to(torch.float64)
+        self._norm_np = tuple(getattr(norm, k).double().numpy() for k in
+                              ("feat_mean", "feat_std", "inc_mean", "inc_std"))
 
     @property
     def n_members(self) -> int:
@@ -396,24 +425,39 @@ class Forecaster:
         return self.feature.uses_plan
 
     @torch.no_grad()
-    def increment(self, buffer: torch.Tensor, points: torch.Tensor | None = None
+    def increment(self, buffer: np.ndarray | torch.Tensor, points=None
                   ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-member local increments of buffers (M, N, K, 12) or (N, K, 12), float64, with
         the plan ``points`` ((M, N, L, 7) or (N, L, 7)) of a plan model: (mean, var), each
         (M, N, 12), physical units."""
-        buffer = torch.as_tensor(buffer, dtype=torch.float64)
-        if points is not None:
-            points = torch.as_tensor(points, dtype=torch.float64)
-            if buffer.dim() == 4 and points.dim() == 3:
-                points = points.unsqueeze(0).expand(buffer.shape[0], -1, -1, -1)
-        self._check_points(points)
-        nrm = self._norm64
-        x = (step_inputs(buffer, points) - nrm.feat_mean) / nrm.feat_std
-        mean, var = self._inference_head()(x)
-        prior = prior_increment(buffer[..., -1, :], self.feature, points)
-        return mean * nrm.inc_std + nrm.inc_mean + prior, var * nrm.inc_std ** 2
+        buffer, points = self._inputs64(buffer, points)
+        mean, var = self._increment64(buffer, points)
+        return torch.from_numpy(mean), torch.from_numpy(var)
 
-    def _check_points(self, points: torch.Tensor | None) -> None:
+    def _inputs64(self, buffer, points) -> tuple[np.ndarray, np.ndarray | None]:
+        """float64 numpy buffer and plan points, the points broadcast over the members of a
+        per-member buffer (M, N, K, 12); one-line errors for points of the wrong kind."""
+        buffer = _numpy64(buffer)
+        if points is not None:
+            points = _numpy64(points)
+            if buffer.ndim == 4 and points.ndim == 3:
+                points = np.broadcast_to(points[None], (buffer.shape[0], *points.shape))
+        self._check_points(points)
+        return buffer, points
+
+    def _increment64(self, buffer: np.ndarray, points: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """``increment`` without checks: float64 numpy in and out; the frame algebra in numpy
+        (a few microseconds an operation on these small arrays, a quarter of torch's), the
+        network in torch on the same memory."""
+        feat_mean, feat_std, inc_mean, inc_std = self._norm_np
+        x = (step_inputs(buffer, points) - feat_mean) / feat_std
+        with torch.no_grad():
+            mean, var = self._inference_head()(torch.from_numpy(np.ascontiguousarray(x)))
+        prior = prior_increment(buffer[..., -1, :], self.feature, points)
+        return mean.numpy() * inc_std + inc_mean + prior, var.numpy() * inc_std ** 2
+
+    def _check_points(self, points) -> None:
         n_l = len(self.feature.plan_lookahead_s)
         if points is None and n_l:
             raise ForecastInputError("flight_plan: this forecaster was trained with the flight "
@@ -427,20 +471,25 @@ class Forecaster:
                                      f"{tuple(points.shape)}")
 
     @torch.no_grad()
-    def step(self, buffer: np.ndarray | torch.Tensor, noise: torch.Tensor | None = None,
-             points: torch.Tensor | None = None) -> torch.Tensor:
+    def step(self, buffer: np.ndarray | torch.Tensor, noise=None, points=None) -> torch.Tensor:
         """Next states (M, N, 12) of buffers (M, N, K, 12) or (N, K, 12): each member's mean
         increment plus ``noise`` (standard normal, (M, N, 12)) scaled by its predicted sigma;
         ``points``: the plan points of this step (plan models only)."""
-        buffer = torch.as_tensor(buffer, dtype=torch.float64)
-        if buffer.shape[-2:] != (self.feature.n_buffer, N_STATES):
+        if tuple(buffer.shape[-2:]) != (self.feature.n_buffer, N_STATES):
             raise ForecastInputError(f"buffer must be (..., {self.feature.n_buffer}, 12), got "
                                      f"{tuple(buffer.shape)}")
-        mean, var = self.increment(buffer, points)
+        buffer, points = self._inputs64(buffer, points)
+        return torch.from_numpy(self._step64(
+            buffer, None if noise is None else _numpy64(noise), points))
+
+    def _step64(self, buffer: np.ndarray, noise: np.ndarray | None,
+                points: np.ndarray | None) -> np.ndarray:
+        """``step`` without checks, float64 numpy in and out (the rollouts' inner loop)."""
+        mean, var = self._increment64(buffer, points)
         if noise is not None:
-            mean = mean + noise * var.sqrt()
-        if buffer.dim() == 3:
-            buffer = buffer.unsqueeze(0).expand(self.n_members, -1, -1, -1)
+            mean = mean + noise * np.sqrt(var)
+        if buffer.ndim == 3:
+            buffer = np.broadcast_to(buffer[None], (self.n_members, *buffer.shape))
         return compose(buffer[..., -1, :], mean)
 
     def _paths(self, history: np.ndarray, horizons_s: np.ndarray, rng: np.random.Generator | None,
@@ -459,23 +508,24 @@ class Forecaster:
         m = self.n_members
         out = []
         for start in range(0, history.shape[0], ORIGIN_CHUNK):
-            buffer = torch.from_numpy(subsample(history[start:start + ORIGIN_CHUNK], self.feature))
+            buffer = subsample(history[start:start + ORIGIN_CHUNK], self.feature)
             n = buffer.shape[0]
-            buf = buffer.unsqueeze(0).expand(m * reps, -1, -1, -1).reshape(m, reps * n, -1, N_STATES)
+            buf = np.broadcast_to(buffer[None], (m * reps, *buffer.shape)).reshape(
+                m, reps * n, -1, N_STATES)
             pts = None
             if plan is not None:  # (n, n_steps, L, 7) -> (reps * n, n_steps, L, 7), path-major
-                pts = torch.from_numpy(np.tile(
-                    plan_points(plan[start:start + ORIGIN_CHUNK], self.feature, n_steps),
-                    (reps, 1, 1, 1)))
+                pts = np.tile(plan_points(plan[start:start + ORIGIN_CHUNK], self.feature,
+                                          n_steps), (reps, 1, 1, 1))
             kept = [buf[..., -1, :]] if 0 in where else []
             for k in range(1, n_steps + 1):
-                noise = None if rng is None else torch.from_numpy(
-                    rng.standard_normal((m, reps * n, N_STATES)))
-                nxt = self.step(buf, noise, None if pts is None else pts[:, k - 1])
-                buf = torch.cat([buf[..., 1:, :], nxt.unsqueeze(-2)], -2)
+                noise = None if rng is None else rng.standard_normal((m, reps * n, N_STATES))
+                step_pts = None if pts is None else np.broadcast_to(
+                    pts[None, :, k - 1], (m, *pts[:, k - 1].shape))
+                nxt = self._step64(buf, noise, step_pts)
+                buf = np.concatenate([buf[..., 1:, :], nxt[..., None, :]], -2)
                 if k in where:
                     kept.append(nxt)
-            traj = torch.stack(kept, -2).reshape(m * reps, n, len(keep), N_STATES).numpy()
+            traj = np.stack(kept, -2).reshape(m * reps, n, len(keep), N_STATES)
             li, hi_ = [where[k] for k in lo], [where[k] for k in hi]
             out.append(traj[:, :, li] * (1.0 - frac) + traj[:, :, hi_] * frac)
         return np.concatenate(out, axis=1)
@@ -545,6 +595,13 @@ class Forecaster:
             raise ForecastInputError(f"flight_plan holds {int((~np.isfinite(plan)).sum())} "
                                      "NaN/inf value(s); every plan value must be finite")
         return plan[None] if single else plan
+
+
+def _numpy64(x) -> np.ndarray:
+    """A float64 numpy array of a numpy array or (CPU) torch tensor."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().to(torch.float64).numpy()
+    return np.asarray(x, dtype=np.float64)
 
 
 def _check_history(history) -> tuple[np.ndarray, bool]:

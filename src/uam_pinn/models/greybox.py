@@ -143,3 +143,10 @@ class GreyBoxForecaster(Forecaster):
             base = base.unsqueeze(0).expand(fm.shape[0], *base.shape)
         mean = physics_increment(base, fm, self.body, self.feature.step_s, self.substeps)
         return mean, var * self._norm64.inc_std ** 2
+
+    def _increment64(self, buffer: np.ndarray, points: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The rollouts' numpy entry (``Forecaster._step64``): this model's torch ``increment``."""
+        mean, var = self.increment(np.ascontiguousarray(buffer),
+                                   None if points is None else np.ascontiguousarray(points))
+        return mean.numpy(), var.numpy()

@@ -1,4 +1,5 @@
-"""The stage scripts' CLI wrapper: one-line errors and exit codes."""
+"""The stage scripts' CLI wrapper: one-line errors and exit codes, and (under DVC) a copy of
+dvc.lock as DVC left it before the stage (``pipeline.lockfile``)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import Callable
 
 from uam_pinn.errors import UserError
 from uam_pinn.io import OutputError
+from uam_pinn.pipeline.lockfile import keep_last_good
 
 
 def _one_line(err: BaseException) -> str:
@@ -32,7 +34,9 @@ def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = No
 
     Any ``OSError`` (permission denied, disk full, a file where a folder should be, on an input
     or an output path) is one of them: the line names the path and the system's reason.
+    Run by DVC, it first saves dvc.lock's last complete copy (``lockfile.keep_last_good``).
     """
+    keep_last_good()
     try:
         return main(argv)
     except (UserError, OSError, ValueError) as err:
