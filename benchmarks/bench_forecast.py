@@ -142,6 +142,28 @@ def in_process(model: fcm.Forecaster, pool: list, horizons_s: list[float], n: in
                          items, warmup))
 
 
+def network_floor(model: fcm.Forecaster, pool: list, n: int, warmup: int) -> dict:
+    """p50 (us) of the ensemble network alone on one learned step's input (all members, the
+    sampled paths of one history), float64 as in a rollout: the part of a step no code
+    outside the matrix products can remove. Times the step's real input: the features of the
+    first history's buffer, repeated for the paths."""
+    head = model._inference_head()
+    buf = fcm.subsample(pool[0][0][None], model.feature)  # (1, K, 12)
+    pts = None
+    if model.uses_plan:
+        pts = fcm.plan_points(pool[0][1][None], model.feature, 1)[:, 0]
+    feats = (fcm.step_inputs(buf, pts) - model._norm_np[0]) / model._norm_np[1]
+    x = torch.from_numpy(np.repeat(feats[None], model.n_members, 0).repeat(
+        SAMPLES_PER_MEMBER, 1))  # (M, S, F)
+
+    def call(_: int) -> None:
+        with torch.no_grad():
+            head(x)
+    ms = _timed(call, list(range(n)), warmup)
+    weights = sum(w.numel() for w in head.body.weights) * 8
+    return {"p50_us": 1e3 * float(np.percentile(ms, 50)), "mib": weights / 2 ** 20}
+
+
 def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup: int) -> dict:
     """p50 / p99 / max (ms) of ``n`` sequential single-history requests to
     ``models:/uam-pinn-forecaster@champion`` behind ``mlflow models serve``, end to end."""
@@ -225,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             steps = math.ceil(max(hz) / model.feature.step_s - 1e-9)
             paths = model.n_members * SAMPLES_PER_MEMBER
             local = in_process(model, pool, hz, n, warmup)
+            floor = network_floor(model, pool, 10 * n, warmup)
             plan = (f" + its flight plan ({pool[0][1].shape[0]} samples)" if model.uses_plan
                     else "")
             rows += [
@@ -235,7 +258,11 @@ def main(argv: list[str] | None = None) -> int:
                 f"({model.feature.history_s:g} s), then {steps} sequential learned steps of "
                 f"{model.feature.step_s:g} s to {max(hz):g} s, each over {model.n_members} "
                 f"members x {SAMPLES_PER_MEMBER} samples = {paths} paths "
-                f"(p50 / steps = {1e3 * local['p50'] / steps:.0f} us) |"]
+                f"(p50 / steps = {1e3 * local['p50'] / steps:.0f} us) |",
+                f"| {name}: the network alone on one step's {paths} paths (float64 weights "
+                f"{floor['mib']:.1f} MiB), p50; x {steps} steps = the least a forecast can take "
+                f"on this machine with this network | {floor['p50_us']:.0f} us; "
+                f"{steps * floor['p50_us'] / 1e3:.1f} ms |"]
             verdicts.append(_verdict(f"{name} in process", local["p99"], TARGET_LOCAL_MS))
             if model.uses_plan:
                 rows.append(f"| {name}, served | not measured: the registered pyfunc "
