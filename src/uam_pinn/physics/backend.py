@@ -51,14 +51,20 @@ def concat(parts: Sequence[Any]) -> Any:
 
 
 def rowwise_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, k) @ (k, m) for the simulator's small per-run maps (k, m <= 8), with every row's
-    arithmetic independent of n.
+    """(n, k) @ (k, m) for the simulator's small per-run maps (k <= 16, m <= 8), with every
+    row's arithmetic independent of n and of the row's place, on any CPU.
 
-    BLAS matmul is ~10x faster than einsum's loops at these shapes. Its matrix-matrix kernels
-    gave bit-identical rows for every n >= 2 and every offset tried
-    (tests/integration/test_simulator.py checks it end to end), but a single row goes to the
-    matrix-vector kernel, which rounds differently (~4e-16); so one row is computed as two.
+    Each output is sum_i a[:, i] * b[i, j], added in the order i = 0 .. k-1 with numpy's
+    element-wise multiply and add (each exactly rounded, never fused), so the bytes of a run do
+    not depend on which other runs share its chunk. BLAS does not promise that: on an AMD EPYC
+    (OpenBLAS Haswell kernels, 2026-12-22) rows depended on the row count for k = 8 in 395 of
+    some 4,900 (n, k, m, offset) cases tried (tests/integration/test_simulator.py caught it
+    end to end), and a single row already needed a work-around. Cost: 43 us against BLAS's
+    6 us at k = 8, m = 4, n = 1000. Returns an (n, m) view with contiguous columns, as
+    ``stack`` gives.
     """
-    if a.shape[0] == 1:
-        return (np.concatenate([a, a]) @ b)[:1]
-    return a @ b
+    at = a.T  # (k, n): contiguous rows for the simulator's column-contiguous arrays
+    out = b[0][:, None] * at[0]
+    for i in range(1, a.shape[1]):
+        out += b[i][:, None] * at[i]
+    return out.T
