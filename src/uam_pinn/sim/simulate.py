@@ -302,9 +302,10 @@ def integrate_chunk(vehicle: LiftCruiseVehicle, inputs: ChunkInputs, dt: float, 
     A run is integrated only up to the end of its recorded window: nothing after it is
     recorded or checked, so the runs whose windows have ended are dropped from the arrays
     (``_Live.keep``) and the loop stops when none is left. Every operation on a run's row is
-    elementwise, a row of a BLAS product or a reduction over that row in an array whose memory
-    layout ``keep`` preserves, so a run's numbers do not depend on which other runs share its
-    arrays (tests: ``test_single_run_chunk_same_bytes``, ``test_dropping_runs_...``).
+    elementwise, a row of ``physics.backend.rowwise_matmul`` (a fixed-order sum, not BLAS) or
+    a reduction over that row in an array whose memory layout ``keep`` preserves, so a run's
+    numbers do not depend on which other runs share its arrays (tests:
+    ``test_single_run_chunk_same_bytes``, ``test_dropping_runs_...``).
     """
     n = len(inputs.k0)
     if sum(len(b) for b in inputs.ref if b is not None) < n_steps + 1:
