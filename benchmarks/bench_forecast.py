@@ -42,6 +42,7 @@ from common import machine, scoring_server, update_section  # noqa: E402
 
 from uam_pinn.data.schema import PLAN, STATES
 from uam_pinn.models import forecaster as fcm
+from uam_pinn.physics.constants import G_FTPS2
 from uam_pinn.serving import forecasts
 from uam_pinn.serving import registry as serving
 
@@ -96,7 +97,7 @@ def turning_histories(n: int, n_samples: int, dt_s: float, seed: int = 0) -> np.
     out = []
     for _ in range(n):
         v, om, psi0 = rng.uniform(30, 120), rng.uniform(0.02, 0.2), rng.uniform(-3, 3)
-        psi, phi = psi0 + om * t, math.atan(v * om / 32.174)
+        psi, phi = psi0 + om * t, math.atan(v * om / G_FTPS2)
         x, y = v / om * (np.sin(psi) - np.sin(psi0)), -v / om * (np.cos(psi) - np.cos(psi0))
         s = np.stack([x, y, -300 + 2 * t, v + 0 * t, 0.3 + 0 * t, 2 + 0 * t, 0 * t, 0 * t,
                       om * math.cos(phi) + 0 * t, phi + 0 * t, 0.02 + 0 * t, psi], 1)

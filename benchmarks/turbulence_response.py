@@ -22,7 +22,7 @@ import argparse
 
 import numpy as np
 
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT
+from uam_pinn.physics.constants import KT_TO_FPS as KT
 from uam_pinn.sim.reference import RunPlan, build_reference
 from uam_pinn.sim.simulate import LOGGED, RunEnvironment, simulate_chunk
 from uam_pinn.sim.turbulence import STATE_DIM, TURBULENCE_W20_KT

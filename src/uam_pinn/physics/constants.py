@@ -9,9 +9,3 @@ G_FTPS2 = 32.174
 RHO_SEA_LEVEL = 0.0023769
 #: Knots to ft/s (1 kt = 1852 m/h, 1 ft = 0.3048 m).
 KT_TO_FPS = 1852.0 / 3600.0 / 0.3048
-#: The same conversion rounded to 10 decimals (1.6878098571, 7e-12 relative below
-#: ``KT_TO_FPS``), as the vehicle model, controller, plans and data-set writer have always used
-#: it; the turbulence model uses ``KT_TO_FPS``. Replacing this by ``KT_TO_FPS`` changes the
-#: simulated data in the 11th digit, so it waits for the next change of the data (truth
-#: columns, rotor inflow), where every output is regenerated anyway.
-KT_TO_FPS_ROUNDED = 1.6878098571

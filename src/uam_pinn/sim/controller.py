@@ -27,13 +27,14 @@ from typing import NamedTuple
 import numpy as np
 
 from uam_pinn.physics.backend import rowwise_matmul
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.physics.frames import (
     body_rates_from_euler_rates,
     dcm_body_to_ned,
     rotate_body_to_ned,
     rotate_ned_to_body,
 )
+from uam_pinn.sim.rotor import omega_for_thrust
 from uam_pinn.sim.vehicle import (
     AirData,
     Effectors,
@@ -43,7 +44,6 @@ from uam_pinn.sim.vehicle import (
     pusher_omega_for_thrust,
     rotor_inflow,
 )
-from uam_pinn.sim.rotor import omega_for_thrust
 
 
 class ReferenceSample(NamedTuple):

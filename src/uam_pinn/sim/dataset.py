@@ -33,7 +33,7 @@ from uam_pinn.data.schema import (
     TRUE_STATES,
 )
 from uam_pinn.io import OutputError
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.physics.eom import state_derivative
 from uam_pinn.sim.config import DatasetConfig
 from uam_pinn.sim.reference import plan_run

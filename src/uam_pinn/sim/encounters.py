@@ -45,7 +45,7 @@ import pandas as pd
 
 from uam_pinn.data.schema import PLAN, REGIMES, STATES, TRUE_STATES, TURBULENCE_LEVELS
 from uam_pinn.physics.constants import G_FTPS2 as G
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.sim.config import GlitchConfig, SensorNoiseConfig
 from uam_pinn.sim.reference import RunPlan
 from uam_pinn.sim.sensors import measure

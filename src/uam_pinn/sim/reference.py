@@ -30,7 +30,7 @@ import numpy as np
 from scipy.interpolate import BPoly
 
 from uam_pinn.physics.constants import G_FTPS2 as G
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS
 
 
 @dataclass

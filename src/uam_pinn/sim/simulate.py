@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from uam_pinn.data.schema import PLAN, STATES
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.physics.constants import RHO_SEA_LEVEL
 from uam_pinn.physics.eom import state_derivative
 from uam_pinn.physics.frames import (

@@ -10,7 +10,7 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from uam_pinn.data.schema import FORCES_MOMENTS, REGIMES, TURBULENCE_LEVELS
-from uam_pinn.physics.constants import KT_TO_FPS_ROUNDED as KT_TO_FPS
+from uam_pinn.physics.constants import KT_TO_FPS
 
 SUMMARY_COLUMNS = ["segment_id", "regime", "turbulence", "reference", "airspeed", "z",
                    "injected_glitch"]
