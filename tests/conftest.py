@@ -109,10 +109,10 @@ from pipeline import _pipeline_source, make_pipeline_copy, smoke  # noqa: E402,F
 def pytest_collection_modifyitems(config, items) -> None:
     """Each test carries the marker of its tier folder (``-m "not e2e"`` and the like).
 
-    Under pytest-xdist (``-n 2``, the default in pyproject.toml) the longest work units come
-    first (``WORK_ORDER``): the smoke group (``SMOKE_MODULES``) and the reliability module, one
-    per worker, so that the two pipelines they build at the start run side by side; then the
-    other e2e files, the integration tier and the unit tier fill whichever worker frees first.
+    Under pytest-xdist (``-n 2``, the default in pyproject.toml) the work units of
+    ``WORK_ORDER`` come first: the smoke group (``SMOKE_MODULES``) on one worker, the units
+    that need the smoke pipeline after it; then the other e2e files, the integration tier and
+    the unit tier fill whichever worker frees first.
     The scheduler keeps this order (``--no-loadscope-reorder`` in pyproject.toml: xdist would
     otherwise sort the units by their number of tests, and the 1234 parametrised params checks
     would go first). Without xdist the order stays unit, integration, e2e.
@@ -127,13 +127,16 @@ def pytest_collection_modifyitems(config, items) -> None:
         items[:] = [item for *_, item in sorted(keyed, key=lambda k: k[:2])]
 
 
-#: e2e modules that use the ``smoke`` pipeline's workspace: one xdist work unit.
-SMOKE_MODULES = frozenset({"test_smoke.py", "test_fresh_clone.py", "test_ray.py"})
+#: e2e modules that change the ``smoke`` pipeline's workspace: one xdist work unit. The other
+#: e2e modules read only its snapshot and its frozen copy, so each is a unit of its own.
+SMOKE_MODULES = frozenset({"test_smoke.py"})
 SMOKE_GROUP = "e2e-smoke"
-#: Work units scheduled first, longest first (measured: the smoke group ~15 min of one core,
-#: the reliability module ~13 min; it reads only the smoke pipeline's snapshot, which the
-#: ``smoke`` fixture shares between the workers).
-WORK_ORDER = (SMOKE_GROUP, "tests/e2e/test_reliability.py")
+#: Work units scheduled first, in this order: the smoke group on one worker (it builds the smoke
+#: pipeline, which the units that need it wait for), and meanwhile on the other worker the
+#: longest unit that needs no smoke pipeline; then the units that read the smoke pipeline.
+WORK_ORDER = (SMOKE_GROUP, "tests/e2e/test_benchmarks.py", "tests/e2e/test_reliability.py",
+              "tests/e2e/test_fresh_clone.py", "tests/e2e/test_ray.py",
+              "tests/e2e/test_benchmarks_on_smoke.py")
 #: Then by tier: the other e2e files, integration, unit.
 TIER_ORDER = ("e2e", "integration", "unit")
 
@@ -156,9 +159,8 @@ def _group_of(nodeid: str) -> str:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_xdist_make_scheduler(config, log):
-    """Work units for the two workers: the smoke e2e modules as one unit (they share the
-    session's smoke pipeline, built once), every other test file as one (its module fixtures
-    built once). xdist's own ``--dist loadgroup`` does not group on pytest 9.2 (it rewrites
+    """Work units for the two workers: the e2e modules that change the smoke workspace as one
+    unit, every other test file as one (its module fixtures built once). xdist's own ``--dist loadgroup`` does not group on pytest 9.2 (it rewrites
     node ids, which pytest no longer reads: pytest-xdist issue #1386), so the grouping is
     done here, on the node ids as they are."""
     from xdist.scheduler import LoadScopeScheduling

@@ -3,7 +3,8 @@ tests (test_smoke.py, test_reliability.py).
 
 - ``smoke`` (session fixture): one copy after one ``dvc repro``, with ``snapshot`` taken right
   after that repro (dvc.lock text, md5 of every output file, parsed metrics JSONs), before any
-  test mutates the copy.
+  test mutates the copy, and ``frozen``: a copy of the workspace at that moment that no test
+  changes (the results committed; data/ and models/ beside them), with ``frozen_env``.
 - ``make_pipeline_copy(name)`` (session fixture, a factory): another independent clean copy with
   the same params (no dvc.lock, no mlflow.db), without running anything.
 
@@ -45,6 +46,10 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
                    "lead_in_s": 2.0, "cpa_time_s": [1.0, 2.0], "chunk_pairs": 4},
     "conflict": {"n_samples": 200, "n_bins": 4, "min_bin_count": 1, "n_paths": 2},
 }
+
+
+#: git with no signing and ``main`` as the first branch, for the copies.
+GIT = ["git", "-c", "commit.gpgsign=false", "-c", "init.defaultBranch=main"]
 
 
 def _override_existing(params: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -221,10 +226,9 @@ def _make_copy(dest: Path, tree: Path, params: dict[str, Any],
     # The copy's own src first, so the stages run the code that DVC hashes (the venv's
     # editable install points at the original checkout).
     env = subprocess_env(PYTHONPATH=str(root / "src"))
-    git = ["git", "-c", "commit.gpgsign=false", "-c", "init.defaultBranch=main"]
-    _ok(_run(git + ["init", "-q"], root, env))
-    _ok(_run(git + ["add", "-A"], root, env))
-    _ok(_run(git + ["commit", "-q", "-m", "smoke copy"], root, env))
+    _ok(_run(GIT + ["init", "-q"], root, env))
+    _ok(_run(GIT + ["add", "-A"], root, env))
+    _ok(_run(GIT + ["commit", "-q", "-m", "smoke copy"], root, env))
     head = _ok(_run(["git", "rev-parse", "HEAD"], root, env)).strip()
     return {"root": root, "env": env, "head": head,
             "dvc_yaml": yaml.safe_load((root / "dvc.yaml").read_text())}
@@ -264,17 +268,40 @@ def make_pipeline_copy(_pipeline_source, subprocess_env
     return make
 
 
+def _freeze(root: Path, dest: Path, env: dict[str, str]) -> Path:
+    """A frozen copy of the smoke workspace right after its ``dvc repro``, for the tests that
+    only read it and run on either worker: a ``git clone`` of the copy with its results
+    committed (dvc.lock, params.yaml and the report files, as the repository keeps them) and
+    the git-ignored ``data/`` and ``models/`` copied beside them (not tracked, so a clone of it
+    has neither: the fresh-clone test's origin)."""
+    _ok(_run(GIT + ["clone", "-q", str(root), str(dest)], dest.parent, env))
+    for rel in ["dvc.lock", "params.yaml"] + [
+            p.relative_to(root).as_posix() for p in (root / "reports").rglob("*") if p.is_file()]:
+        (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(root / rel, dest / rel)
+    _ok(_run(GIT + ["add", "-A"], dest, env))
+    _ok(_run(GIT + ["commit", "-q", "-m", "results of the smoke pipeline"], dest, env))
+    for rel in ("data", "models"):
+        if (root / rel).is_dir():
+            shutil.copytree(root / rel, dest / rel, symlinks=True)
+    return dest
+
+
 def _build_smoke(dest: Path, source: dict[str, Any],
                  subprocess_env: Callable[..., dict[str, str]]) -> dict[str, Any]:
     info = _make_copy(dest, source["tree"], source["params"], subprocess_env)
     info["repro"] = _run(["dvc", "repro"], info["root"], info["env"])
     info["snapshot"] = take_snapshot(info["root"], info["dvc_yaml"])
+    if info["repro"].returncode == 0:
+        frozen = _freeze(info["root"], dest.parent / "frozen", info["env"])
+        info["frozen"] = frozen
+        info["frozen_env"] = subprocess_env(PYTHONPATH=str(frozen / "src"))
     return info
 
 
 def _dump_smoke(info: dict[str, Any], path: Path) -> None:
     repro = info["repro"]
-    record = {**info, "root": str(info["root"]),
+    record = {**info, "root": str(info["root"]), "frozen": str(info.get("frozen", "")),
               "repro": {"args": repro.args, "returncode": repro.returncode,
                         "stdout": repro.stdout, "stderr": repro.stderr}}
     tmp = path.with_name(path.name + ".tmp")
@@ -285,6 +312,7 @@ def _dump_smoke(info: dict[str, Any], path: Path) -> None:
 def _load_smoke(path: Path) -> dict[str, Any]:
     info = json.loads(path.read_text())
     info["root"] = Path(info["root"])
+    info["frozen"] = Path(info["frozen"]) if info["frozen"] else None
     info["repro"] = subprocess.CompletedProcess(**info["repro"])
     return info
 
@@ -298,7 +326,7 @@ def smoke(_pipeline_source, subprocess_env, tmp_path_factory, worker_id) -> dict
     (under a file lock in the session's shared temp folder) and records it; the other worker
     waits for the record and gets the same copy. Only the smoke work unit (conftest.py
     ``SMOKE_MODULES``, one worker) may change the copy; tests elsewhere read ``snapshot``,
-    ``repro`` and ``dvc_yaml`` only."""
+    ``repro`` and ``dvc_yaml``, and run what they need in ``frozen`` (read-only to them)."""
     if worker_id == "master":  # no xdist
         dest = _pipeline_source["tmp"].mktemp("smoke") / "repo"
         return _build_smoke(dest, _pipeline_source, subprocess_env)

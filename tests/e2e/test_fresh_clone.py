@@ -6,12 +6,17 @@ recomputes the data and models (byte-identical, so DVC skips evaluate, register 
 and the `sync_tracking` stage must then leave a run for every stage of dvc.lock and the model
 registered with its champion alias, so that `uam-pinn predict --model models:/...@champion`
 and `mlflow models serve` work. A second `dvc repro` adds no run and no registry version.
+
+The clone's `dvc repro` is also the suite's second clean run of every stage it recomputes: their
+outputs must have the smoke run's md5 (up to named timing values, none under data/ or models/).
+The stages it skips ran a second time, to completion, in the SIGKILL test's copy, which ends
+compared with the same smoke snapshot (test_reliability.py).
 """
 
 from __future__ import annotations
 
 import os
-import shutil
+import re
 import signal
 import socket
 import sqlite3
@@ -25,13 +30,17 @@ import pandas as pd
 import pytest
 import requests
 import yaml
-from pipeline import _ok, _run, _runs, wait_until_up
+from compare import (
+    STRICT_PREFIXES,
+    TIMING_KEYS,
+    compare_to_snapshot,
+    json_diff,
+    lock_problems,
+)
+from pipeline import GIT, _ok, _run, _runs, take_snapshot, wait_until_up
 
 from uam_pinn.data.schema import STATES
 from uam_pinn.serving import registry
-
-
-GIT = ["git", "-c", "commit.gpgsign=false", "-c", "init.defaultBranch=main"]
 
 
 def _versions(db: Path) -> list[tuple[str, int]]:
@@ -52,23 +61,14 @@ def _stage_runs(db: Path) -> dict[str, list[dict[str, Any]]]:
 
 @pytest.fixture(scope="module")
 def fresh_clone(smoke: dict[str, Any], tmp_path_factory, subprocess_env) -> dict[str, Any]:
-    """Origin = the smoke copy's results committed; then `git clone` + `dvc repro`."""
+    """Origin = the smoke copy's results committed (``smoke["frozen"]``, made right after the
+    smoke repro); then `git clone` + `dvc repro`."""
     _ok(smoke["repro"])
     base = tmp_path_factory.mktemp("fresh-clone")
-    origin = base / "origin"
-    env0 = smoke["env"]
-    _ok(_run(GIT + ["clone", "-q", str(smoke["root"]), str(origin)], base, env0))
-    for rel in ["dvc.lock", "params.yaml"] + [
-            p.relative_to(smoke["root"]).as_posix()
-            for p in (smoke["root"] / "reports").rglob("*") if p.is_file()]:
-        dst = origin / rel
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(smoke["root"] / rel, dst)
-    _ok(_run(GIT + ["add", "-A"], origin, env0))
-    _ok(_run(GIT + ["commit", "-q", "-m", "results of the smoke pipeline"], origin, env0))
     clone = base / "clone"
-    _ok(_run(GIT + ["clone", "-q", str(origin), str(clone)], base, env0))
+    _ok(_run(GIT + ["clone", "-q", str(smoke["frozen"]), str(clone)], base, smoke["env"]))
     assert not (clone / "mlflow.db").exists() and not (clone / "models").exists()
+    assert not (clone / "data" / "raw").exists()
     env = subprocess_env(PYTHONPATH=str(clone / "src"))
     repro = _run(["dvc", "repro"], clone, env, timeout=900)
     return {"root": clone, "env": env, "repro": repro}
@@ -96,6 +96,44 @@ def test_fresh_clone_repro_skips_the_evaluation_and_restores_its_runs(
     assert [r["tags"].get("restored") for r in evaluate] == ["true"]
     assert evaluate[0]["params"], "restored evaluate run has no params"
     assert [r["tags"].get("restored") for r in runs["register"]] == ["true"]
+
+
+def test_fresh_clone_recomputes_the_smoke_runs_bytes(fresh_clone: dict[str, Any],
+                                                      smoke: dict[str, Any]) -> None:
+    """Every output in the clone's dvc.lock has the md5 the smoke run recorded, except files
+    holding timing values, which must be equal once those are removed; under data/ and models/
+    no exception at all (simulated and processed data, the scaler, network weights in
+    safetensors, GMR arrays, the forecaster). Metrics JSONs are equal except TIMING_KEYS, and
+    dvc.lock has the same stages, commands, params and hashes apart from those files.
+
+    No numeric tolerance: torch threads are pinned (train.threads = 1 in the smoke params),
+    every seed derives from base.seed and no nondeterministic kernel is involved on CPU.
+    (This comparison, between two clean pipelines before, found that
+    ``models/baselines/gmr/config.json`` stored the GMR's fit time, and that safetensors wrote
+    its metadata keys in a random order; both fixed.)"""
+    out = _ok(fresh_clone["repro"])
+    root, snap = fresh_clone["root"], smoke["snapshot"]
+    recomputed = set(re.findall(r"Running stage '([^']+)'", out)) - {"sync_tracking"}
+    # the clone has no data or models: every stage that writes them ran again
+    assert {"simulate", "preprocess", "train_pinn", "train_gmr"} <= recomputed, sorted(recomputed)
+    assert snap["md5"] and all(h is not None for h in snap["md5"].values()), "snapshot incomplete"
+    problems, timing_only = compare_to_snapshot(snap, root, STRICT_PREFIXES)
+    mine = take_snapshot(root, smoke["dvc_yaml"])["metrics"]
+    assert set(mine) == set(snap["metrics"])
+    differing_keys: set[str] = set()
+    for rel, ref in snap["metrics"].items():
+        diff = json_diff(ref, mine[rel])
+        differing_keys |= {k.rsplit(".", 1)[-1] for k in diff}
+        bad = [k for k in diff
+               if not any(part.split("[")[0] in TIMING_KEYS for part in k.split("."))]
+        if bad:
+            problems.append(f"{rel}: non-timing metrics differ: {bad}")
+    # The exclusion list names what really moves: the recomputed stages' wall times do.
+    assert "wall_time_s" in differing_keys, differing_keys
+    problems += lock_problems(snap["lock_text"], root, set(timing_only))
+    print("recomputed:", sorted(recomputed), "equal up to timing values only:",
+          sorted(timing_only), "metrics keys that differ:", sorted(differing_keys))
+    assert not problems, "the fresh clone's recomputed outputs differ:\n" + "\n".join(problems)
 
 
 def test_fresh_clone_champion_predicts_and_serves(fresh_clone: dict[str, Any],

@@ -26,9 +26,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]
 
 @pytest.fixture(scope="module")
 def runs(smoke: dict[str, Any], tmp_path_factory) -> dict[str, Any]:
-    """The simulate and train_pinn stages of the smoke copy's params with executor: ray."""
+    """The simulate and train_pinn stages of the smoke copy's params with executor: ray (in
+    its frozen copy: the smoke workspace as its repro left it)."""
     _ok(smoke["repro"])
-    root, env = smoke["root"], dict(smoke["env"])
+    root, env = smoke["frozen"], dict(smoke["frozen_env"])
     tmp = tmp_path_factory.mktemp("ray")
     env["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"
     params = yaml.safe_load((root / "params.yaml").read_text())
