@@ -283,7 +283,7 @@ def _freeze(root: Path, dest: Path, env: dict[str, str]) -> Path:
     _ok(_run(GIT + ["commit", "-q", "-m", "results of the smoke pipeline"], dest, env))
     for rel in ("data", "models"):
         if (root / rel).is_dir():
-            shutil.copytree(root / rel, dest / rel, symlinks=True)
+            shutil.copytree(root / rel, dest / rel, symlinks=True, dirs_exist_ok=True)
     return dest
 
 
