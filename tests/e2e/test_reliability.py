@@ -320,7 +320,11 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     stages) leaves a prefix of it. Where DVC still accepts it, only its last entry may be cut
     short, and DVC must see that stage as changed; where DVC refuses it, the README's repair
     (``python -m uam_pinn.pipeline.lockfile``) must make it one DVC accepts. That repair is also
-    shown once at the end on a deliberately cut lock: the next run reruns no stage.
+    shown once at the end on a deliberately cut lock: the next run reruns no stage. A kill after
+    a stage's end but before DVC recorded it leaves that run's complete outputs (valid, equal to
+    the clean run's up to timing values) beside the previous run's dvc.lock entry, and DVC must
+    see the stage as changed (found with seed 1709630911: a forced ``conflict`` run ended just
+    before its kill moment).
     """
     _ok(smoke["repro"])
     snap = smoke["snapshot"]
@@ -342,6 +346,7 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
     stale: set[str] = set()
     cut_locks: list[str] = []  # kills that cut dvc.lock so that DVC refuses it
     cut_entries: list[str] = []  # kills that cut the last entry of dvc.lock short
+    unrecorded: list[str] = []  # kills after a stage's end, before DVC recorded it
     t0 = time.monotonic()
 
     for attempt in range(3 * len(stages)):
@@ -407,6 +412,20 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
             problems = _lock_matches_workspace(root, s, entry)
             if problems and s == last and s in status:
                 cut_entries.append(f"kill {attempt}: {s}")
+                continue
+            if (problems and at is None and s in res["seen"] and s in status
+                    and entry == lock_before.get(s)):
+                # It ran to its end in this attempt and DVC was killed before it recorded the
+                # run: the outputs are the new run's, complete, and dvc.lock still holds the
+                # previous run, so DVC sees the stage changed and the next run repeats it.
+                for rel, p in _declared_files(root, dvc_yaml, s).items():
+                    assert not _is_temp(rel), f"{where}: {s} ended but left {rel}"
+                    assert (why := _valid(p)) is None, f"{where}: {rel} is not valid: {why}"
+                    if md5_file(p) != snap["md5"].get(rel):
+                        why = equal_up_to_timing(rel, snap["text"].get(rel), p)
+                        assert why is None, f"{where}: {rel} of the unrecorded run {why}"
+                unrecorded.append(f"kill {attempt}: {s}")
+                stale.add(s)
                 continue
             stale.discard(s)  # (rerun since, so it must match dvc.lock like any other stage)
             assert not problems, f"{where}: {problems}"
@@ -504,7 +523,8 @@ def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
           f"equal up to timing only: {sorted(timing_only)}; temp files seen in outputs: "
           f"{sorted(tmp_seen)}; temp files left in data/models/reports: {leftovers}; "
           f"rwlock after kills: {stale_locks}; dvc.lock cut by a kill, refused by DVC: "
-          f"{cut_locks}, last entry cut short: {cut_entries}")
+          f"{cut_locks}, last entry cut short: {cut_entries}; a stage's end not recorded: "
+          f"{unrecorded}")
 
 
 # --- (b) one param, exactly its stages -------------------------------------------------------
