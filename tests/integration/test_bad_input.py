@@ -8,8 +8,11 @@ stderr and no traceback, the line naming the broken thing (key, file or column) 
 allowed, and no change at all under the output folders (a listing with sizes and mtimes,
 compared before and after, so a stray temporary file fails the test too).
 
-The subprocesses are slow to start (torch + MLflow imports), so one module fixture prepares
-the selected rows and runs their commands a few at a time; each test then checks its own.
+A cold start costs ~7 s of imports (torch, MLflow), so the commands run warm (tests/warm.py:
+each the real script as ``__main__`` in its own process, forked from one server that has the
+imports done; test_warm.py shows a stage refusing the same way cold and warm), and one module
+fixture prepares the selected rows and runs their commands a few at a time; each test then
+checks its own.
 
 Rows already covered elsewhere (preprocess's raw-file cases, simulate's params cases, the
 library-level model-file cases) are not repeated here; the doc points to those tests.
@@ -35,6 +38,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
+import warm
 import yaml
 from test_pinn import (  # tests/ is on sys.path (pytest rootdir)
     scaler_of,
@@ -53,7 +57,7 @@ STAGES = REPO_ROOT / "stages"
 UAM_PINN = Path(sys.executable).parent / "uam-pinn"
 DT = 0.005
 SEG_LEN = 41  # samples per tiny segment (0.2 s at 5 ms)
-PARALLEL = 4  # commands at once (each ~0.4 GB; mostly import time)
+PARALLEL = 2  # commands at once (one per core; each starts warm, so it is all work)
 
 #: Tiny but complete params for the train/evaluate stages on the fixture's data.
 GOOD: dict[str, Any] = {
@@ -249,9 +253,14 @@ def row(prepare: Callable[[Case], list[str]]) -> Callable[[Case], list[str]]:
 
 
 def _execute(case: Case, cmd: list[str], env: dict[str, str]) -> Outcome:
+    """Runs ``cmd`` (``python stages/<stage>.py ...`` or the ``uam-pinn`` script) warm
+    (tests/warm.py: the real script as ``__main__`` in its own process, forked from a server
+    that has the imports done); ``res.args`` is ``cmd``."""
     before = _listing(*case.watched)
-    res = subprocess.run(cmd, cwd=case.root, capture_output=True, text=True, timeout=300,
-                         env={**env, "MLFLOW_TRACKING_URI": f"sqlite:///{case.db}"})
+    argv = cmd[1:] if cmd[0] == sys.executable else cmd
+    res = warm.run(argv, cwd=case.root, timeout=300,
+                   env={**env, "MLFLOW_TRACKING_URI": f"sqlite:///{case.db}"})
+    res.args = cmd
     return Outcome(case, res, before, _listing(*case.watched))
 
 

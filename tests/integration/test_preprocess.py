@@ -21,8 +21,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
+import warm
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -741,10 +740,9 @@ def test_bad_input_cli_exit_code(case: str, sim_raw: Sim, tmp_path: Path) -> Non
     out, reports = tmp_path / "out", tmp_path / "reports"
     env = {k: v for k, v in os.environ.items() if not k.startswith("DVC_")}
     env["MLFLOW_TRACKING_URI"] = sim_raw.db_uri
-    res = subprocess.run(
-        [sys.executable, str(STAGES / "preprocess.py"), "--params", str(params), "--raw-dir",
-         str(raw), "--out-dir", str(out), "--reports-dir", str(reports)],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    res = warm.run(  # the real script, started warm (tests/warm.py)
+        [STAGES / "preprocess.py", "--params", params, "--raw-dir", raw, "--out-dir", out,
+         "--reports-dir", reports], cwd=tmp_path, env=env, timeout=120)
     assert res.returncode != 0
     errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1, res.stderr

@@ -13,7 +13,6 @@ import io
 import json
 import shutil
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -21,6 +20,7 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 import pytest
+import warm
 import yaml
 
 from uam_pinn.data.schema import (
@@ -441,10 +441,10 @@ BAD_PARAMS = [
 def _run_cli(tmp_path: Path, params_arg: str, subprocess_env, repo_root: Path
              ) -> subprocess.CompletedProcess[str]:
     env = subprocess_env(MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    return subprocess.run(
-        [sys.executable, str(repo_root / "stages" / "simulate.py"), "--params", params_arg,
-         "--out-dir", str(tmp_path / "D"), "--reports-dir", str(tmp_path / "R")],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    return warm.run(  # the real script, started warm (tests/warm.py)
+        [repo_root / "stages" / "simulate.py", "--params", params_arg,
+         "--out-dir", tmp_path / "D", "--reports-dir", tmp_path / "R"],
+        cwd=tmp_path, env=env, timeout=120)
 
 
 def _assert_nothing_written(tmp_path: Path, keep: set[str]) -> None:

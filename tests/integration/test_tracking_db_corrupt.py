@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import os
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+import warm
 
 
 def _random_bytes(db: Path) -> None:
@@ -49,11 +48,10 @@ def test_bad_db_stops_the_stage_in_one_line_naming_the_file(
     write_yaml(tmp_path / "params.yaml", {**tiny_params(), "tracking": {"required": required}})
     before = _listing(tmp_path)
     db_bytes = db.read_bytes()
-    res = subprocess.run(
-        [sys.executable, str(repo_root / "stages" / "simulate.py"), "--params", "params.yaml",
-         "--out-dir", str(tmp_path / "D"), "--reports-dir", str(tmp_path / "R")],
-        cwd=tmp_path, env=subprocess_env(MLFLOW_TRACKING_URI=f"sqlite:///{db}"),
-        capture_output=True, text=True, timeout=120)
+    res = warm.run(  # the real script, started warm (tests/warm.py)
+        [repo_root / "stages" / "simulate.py", "--params", "params.yaml",
+         "--out-dir", tmp_path / "D", "--reports-dir", tmp_path / "R"],
+        cwd=tmp_path, env=subprocess_env(MLFLOW_TRACKING_URI=f"sqlite:///{db}"), timeout=120)
     assert res.returncode == 2, (res.returncode, res.stderr[-3000:])
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr[-3000:]

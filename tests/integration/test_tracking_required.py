@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import socket
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+import warm
 
 from uam_pinn.pipeline import tracking
 
@@ -26,11 +26,10 @@ UNREACHABLE = [pytest.param(lambda: f"http://127.0.0.1:{_closed_port()}", id="se
 def _simulate(tmp_path: Path, uri: str, required: bool, tiny_params, write_yaml,
               subprocess_env, repo_root: Path) -> subprocess.CompletedProcess[str]:
     write_yaml(tmp_path / "params.yaml", {**tiny_params(), "tracking": {"required": required}})
-    return subprocess.run(
-        [sys.executable, str(repo_root / "stages" / "simulate.py"), "--params", "params.yaml",
-         "--out-dir", str(tmp_path / "D"), "--reports-dir", str(tmp_path / "R")],
-        cwd=tmp_path, env=subprocess_env(MLFLOW_TRACKING_URI=uri), capture_output=True,
-        text=True, timeout=300)
+    return warm.run(  # the real script, started warm (tests/warm.py)
+        [repo_root / "stages" / "simulate.py", "--params", "params.yaml",
+         "--out-dir", tmp_path / "D", "--reports-dir", tmp_path / "R"],
+        cwd=tmp_path, env=subprocess_env(MLFLOW_TRACKING_URI=uri), timeout=300)
 
 
 @pytest.mark.parametrize("make_uri", UNREACHABLE)
