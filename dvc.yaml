@@ -70,7 +70,7 @@ stages:
     cmd: python stages/simulate.py --params params.yaml --out-dir data/raw --reports-dir reports
     deps:
       - stages/simulate.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/models/options.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/sim
@@ -170,7 +170,7 @@ stages:
     cmd: python stages/train_pinn.py --params params.yaml --data-dir data/processed --out-dir models/pinn --reports-dir reports
     deps:
       - stages/train_pinn.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/training/ensemble.py
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
@@ -221,7 +221,7 @@ stages:
     cmd: python stages/train_baselines.py --model gmr --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
     deps:
       - stages/train_baselines.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/training/ensemble.py
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
@@ -271,7 +271,7 @@ stages:
     cmd: python stages/train_baselines.py --model standard_nn --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
     deps:
       - stages/train_baselines.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/training/ensemble.py
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
@@ -321,7 +321,7 @@ stages:
     cmd: python stages/train_baselines.py --model physics_free --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
     deps:
       - stages/train_baselines.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/training/ensemble.py
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
@@ -374,7 +374,7 @@ stages:
     cmd: python stages/train_baselines.py --model naive --params params.yaml --data-dir data/processed --out-dir models/baselines --reports-dir reports
     deps:
       - stages/train_baselines.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/training/ensemble.py
       - src/uam_pinn/training/loop.py
       - src/uam_pinn/training/options.py
@@ -426,7 +426,7 @@ stages:
       - src/uam_pinn/models/store.py
       - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/data/pairs.py
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/data/validate.py
@@ -469,7 +469,7 @@ stages:
       - src/uam_pinn/models/store.py
       - src/uam_pinn/models/target.py
       - src/uam_pinn/physics
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/data/pairs.py
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/data/validate.py
@@ -502,7 +502,7 @@ stages:
     cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
     deps:
       - stages/evaluate.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/evaluation/onestep.py
@@ -611,7 +611,7 @@ stages:
     cmd: python stages/forecast.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
     deps:
       - stages/forecast.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/evaluation
@@ -670,7 +670,7 @@ stages:
       - src/uam_pinn/sim
       - src/uam_pinn/physics
       - src/uam_pinn/data/schema.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/models/options.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/pipeline/executors.py
@@ -751,7 +751,7 @@ stages:
       - stages/register.py
       - src/uam_pinn/serving/pyfunc_forecaster.py
       - src/uam_pinn/serving/forecasts.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/pipeline/executors.py
       - src/uam_pinn/training/options.py
       - src/uam_pinn/serving/registry.py
@@ -824,7 +824,7 @@ stages:
     always_changed: true
     deps:
       - stages/sync_tracking.py
-      - src/uam_pinn/data/filtering.py
+      - src/uam_pinn/data/options.py
       - src/uam_pinn/data/schema.py
       - src/uam_pinn/errors.py
       - src/uam_pinn/io.py

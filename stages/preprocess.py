@@ -15,7 +15,7 @@ import pandas as pd
 
 from uam_pinn import io
 from uam_pinn.data import preprocess as pre
-from uam_pinn.data.filtering import DerivativeMethod
+from uam_pinn.data.options import DerivativeMethod
 from uam_pinn.data.schema import SEGMENT_COLUMNS
 from uam_pinn.data.validate import open_segments
 from uam_pinn.pipeline import headline, tracking

@@ -10,18 +10,11 @@ All functions work on one segment at a time, arrays of shape (n_t,) or (n_t, n_s
 
 from __future__ import annotations
 
-from enum import Enum
-
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 from scipy.signal import savgol_filter
 
-
-class DerivativeMethod(str, Enum):
-    """How ``<state>_dot_num`` is computed."""
-
-    central = "central"  # second-order central differences (one-sided at the ends)
-    savgol = "savgol"  # Savitzky-Golay derivative (local polynomial fit)
+from uam_pinn.data.options import DerivativeMethod
 
 
 def _end_pad(x: np.ndarray, half: int) -> np.ndarray:

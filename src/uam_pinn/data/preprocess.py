@@ -22,12 +22,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from uam_pinn.data.filtering import (
-    DerivativeMethod,
     differentiate,
     flag_outliers,
     interpolate_flagged,
     moving_average,
 )
+from uam_pinn.data.options import DerivativeMethod
 from uam_pinn.data.scaler import MinMaxScaler
 from uam_pinn.data.schema import (
     PARQUET_WRITE_OPTIONS,
@@ -35,7 +35,6 @@ from uam_pinn.data.schema import (
     STATE_DOTS,
     STATES,
 )
-
 from uam_pinn.data.split import three_way_split
 from uam_pinn.data.validate import DataError, check_finite, open_segments
 

@@ -18,7 +18,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from uam_pinn.data.filtering import DerivativeMethod
+from uam_pinn.data.options import DerivativeMethod
 from uam_pinn.data.schema import REFERENCES, REGIMES, TURBULENCE_LEVELS
 from uam_pinn.errors import UserError
 from uam_pinn.models.options import (
