@@ -7,9 +7,9 @@ local``.
 
 The module fixture logs a tiny untrained ensemble (the real ``log_ensemble``) into a SQLite DB in
 a temporary folder and starts the real server on its ``models:/<model_id>`` URI with
-``MLFLOW_ENV_ROOT`` in that folder: a fresh environment every run (about 2.5 to 4 min here, most
-of it pip installing mlflow and torch from the local mirrors; 1.8 GB, deleted in the
-background afterwards).
+``MLFLOW_ENV_ROOT`` in that folder: a fresh environment every run (56 s here on 2026-12-24 with
+pip's bytecode compilation off, 104 s with it; most of it pip installing mlflow and torch from
+the local mirrors; 1.8 GB, deleted in the background afterwards).
 Expected values come from ``load_predictor`` on the model folder.
 """
 
@@ -70,8 +70,11 @@ def fresh(tmp_path_factory, subprocess_env):
     finally:
         mlflow.set_tracking_uri(None)
     env_root = tmp / "envs"
+    # PIP_NO_COMPILE=0 is pip's --no-compile (pip reads the variable as the value of its
+    # `compile` switch; checked: 0 leaves no .pyc, 1 writes them): the environment's modules
+    # are compiled when first imported instead of all of them at install time.
     env = subprocess_env(MLFLOW_TRACKING_URI=uri, MLFLOW_ENV_ROOT=str(env_root),
-                         OMP_NUM_THREADS="1")
+                         OMP_NUM_THREADS="1", PIP_NO_COMPILE="0")
     env.pop("PYTHONPATH", None)  # nothing may bring the repo's src/ into the served env
     port, log_path = _free_port(), tmp / "server.log"
     started = time.monotonic()
