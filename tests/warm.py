@@ -11,8 +11,8 @@ operation, opens a database or starts a thread, so a fork inherits no thread poo
 connection. What differs from ``subprocess.run([sys.executable, script, ...])``: modules are
 imported before the environment is set (settings read at import time, such as
 ``OMP_NUM_THREADS``, come from the server's start: ``SERVER_ENV``), and ``sys.path`` is the
-test process's with the script's folder first (Python puts that folder first too). ``test_warm.py`` runs commands
-both ways and compares them.
+test process's with the script's folder first (Python puts that folder first too).
+``test_warm.py`` runs commands both ways and compares them.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ import sys
 import tempfile
 import traceback
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from unittest import mock
 
@@ -122,10 +121,3 @@ def run(argv: Sequence[str | os.PathLike[str]], *, cwd: str | os.PathLike[str],
             [sys.executable, *argv], proc.exitcode, Path(out).read_text(errors="replace"),
             Path(err).read_text(errors="replace"))
 
-
-def run_many(jobs: Sequence[tuple[Sequence[str | os.PathLike[str]], str | os.PathLike[str],
-                                  Mapping[str, str]]],
-             parallel: int = 2, timeout: float = 300) -> list[subprocess.CompletedProcess[str]]:
-    """:func:`run` for each ``(argv, cwd, env)``, ``parallel`` at once, results in order."""
-    with ThreadPoolExecutor(parallel) as pool:
-        return list(pool.map(lambda j: run(j[0], cwd=j[1], env=j[2], timeout=timeout), jobs))
