@@ -395,6 +395,7 @@ def test_register_stage_rerun_on_the_same_files_reuses_their_version(served) -> 
     again = json.loads((tmp / "register_again.json").read_text())
     assert again["registered_version"] == served["register"]["registered_version"] == 1
     assert "same model files as v1" in again["reason"]
+    assert again["is_champion"] is True and again["champion_version"] == 1, again
     after = sorted(int(v.version) for v in client.search_model_versions(
         f"name = '{serving.REGISTERED_NAME}'"))
     assert after == before

@@ -133,6 +133,21 @@ def test_champion_on_other_data_is_beaten_only_by_the_best_on_this_data(tmp_path
     assert "does not beat v2" in third["reason"], third["reason"]
 
 
+def test_rerun_on_the_champion_files_reports_it_as_the_champion(tmp_path: Path) -> None:
+    """A second register run on v1's files (the same digest) finds v1, which is the champion:
+    the decision says so. MLflow returns versions as int and the lookup by digest gave a
+    str; compared, they never matched and a rerun reported v1 as not the champion."""
+    uri, runs, digests = _setup(tmp_path, [-5.0])
+    first = registry.register_and_promote(None, uri, -5.0, runs[0], digests[0])
+    assert first["promoted"] is True and first["is_champion"] is True
+    again = registry.register_and_promote(None, uri, -5.0, runs[0], digests[0])
+    assert again["registered_version"] == 1 and again["champion_version"] == 1, again
+    assert again["is_champion"] is True and again["promoted"] is False, again
+    assert again["reason"] == ("same model files as v1, not registered again; "
+                               "v1 is the champion already"), again["reason"]
+    assert _champion(uri) == 1
+
+
 def test_lock_file_sits_next_to_the_db(tmp_path: Path) -> None:
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     with registry.registry_lock(uri) as path:

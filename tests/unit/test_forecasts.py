@@ -99,6 +99,81 @@ def test_sampled_aleatoric_variance_accumulates_as_a_random_walk() -> None:
         np.testing.assert_allclose(fc.pos_var[ok[:, h], h, 1], 0.0, atol=1e-12)
 
 
+class _Blowup(Predictor):
+    """x grows by ``growth[i]`` per 5 ms step for origin i (u holds the factor: a path with
+    u > 1 leaves 1e12 ft after a few hundred steps), with per-step noise on x; records the
+    number of states each call was given."""
+
+    name = "blowup"
+    horizon_steps = 1
+
+    def __init__(self) -> None:
+        self.calls: list[int] = []
+
+    def predict(self, states: np.ndarray) -> Prediction:
+        self.calls.append(len(states))
+        mean = np.array(states, dtype=np.float64)
+        mean[:, 0] = mean[:, 0] * mean[:, 3] + 1.0
+        var = np.zeros_like(mean)
+        var[:, 0] = 0.25
+        return Prediction(mean, aleatoric_var=var)
+
+
+def _reference_paths(model: Predictor, s0: np.ndarray, n_steps: int, n_paths: int,
+                     rng: np.random.Generator) -> np.ndarray:
+    """Every path advanced at every step, a diverged path set to NaN: (P, n_steps + 1, N, 12)."""
+    states = np.broadcast_to(s0, (n_paths, *s0.shape)).copy()
+    out = [states]
+    with np.errstate(all="ignore"):
+        for _ in range(n_steps):
+            pred = model.predict(states.reshape(-1, 12))
+            states = (pred.mean.reshape(states.shape) + np.sqrt(pred.aleatoric_var.reshape(
+                states.shape)) * rng.standard_normal(states.shape))
+            states[np.any(~(np.abs(states) <= 1e12), axis=-1)] = np.nan
+            out.append(states)
+    return np.stack(out, axis=1)
+
+
+@pytest.mark.parametrize("last_factor", [1.0, 1.2])
+def test_rollout_stops_advancing_diverged_origins_and_matches_advancing_all(
+        last_factor: float) -> None:
+    """Origins 1 and 3 blow up, 0 and 2 stay bounded (or all four, ``last_factor`` > 1 for
+    0 and 2 too): the forecast means and variances equal those of advancing every path to
+    the end, the generator's stream goes on the same, and the model stops seeing the
+    diverged origins."""
+    cfg = ProtocolConfig(origin_step_s=0.5, history_s=1.0, horizons_s=(0.5, 1.0, 3.0), dt_s=DT)
+    n = 4
+    s0 = np.zeros((n, 12))
+    s0[:, 3] = [last_factor, 1.5, last_factor, 1.1]
+    origins = fcs.OriginSet(history=s0[:, None, :], truth=np.zeros((n, 3, 12)),
+                            truth_vel_ned=np.zeros((n, 3, 3)), segment_ids=np.arange(n),
+                            origin_index=np.zeros(n, dtype=np.int64),
+                            regime=np.full(n, "", dtype=object), accel=np.zeros(n))
+    model = _Blowup()
+    rng = np.random.default_rng(5)
+    fc = fcs.model_forecast(model, origins, cfg, rng, n_paths=3, progress=False)
+    ref_rng = np.random.default_rng(5)
+    model_ref = _Blowup()
+    model_ref.predict(s0[:1])  # model_forecast asks once whether the model is probabilistic
+    # (P, N, 3 horizons, 12), as the rollout records them
+    paths = _reference_paths(model_ref, s0, 600, 3, ref_rng)[:, [100, 200, 600]].swapaxes(1, 2)
+    with np.errstate(all="ignore"):
+        np.testing.assert_array_equal(fc.pos_mean, paths.mean(axis=0)[..., 0:3])
+        np.testing.assert_array_equal(fc.pos_var, paths.var(axis=0)[..., 0:3])
+    assert rng.random() == ref_rng.random()
+    # the bounded origins are finite to the end, the others NaN at 3 s
+    bounded = s0[:, 3] <= 1.0
+    assert np.isfinite(fc.pos_mean[bounded, 2]).all()
+    assert np.isnan(fc.pos_mean[~bounded, 2]).all()
+    # 3 paths per origin: all four origins at first, only the bounded ones at the end
+    calls = model.calls[1:]
+    assert calls[0] == 3 * n
+    if bounded.any():
+        assert len(calls) == 600 and calls[-1] == 3 * int(bounded.sum())
+    else:
+        assert len(calls) < 600  # nothing left to advance: the rollout stops early
+
+
 def test_forecast_split_scores_every_baseline_and_model() -> None:
     df = _frame(n_seg=3)
     settings = fcs.ForecastSettings(protocol=CFG, fit_window_s=0.5, imm_tune_origins=10,

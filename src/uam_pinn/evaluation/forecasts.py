@@ -146,7 +146,14 @@ def _record_rollout(model: Predictor, s0: np.ndarray, record: np.ndarray,
                     rng: np.random.Generator, n_paths: int) -> np.ndarray:
     """Sample paths of a one-step model from the (N, 12) measured states ``s0``.
 
-    Returns (P, N, len(record), 12): the path states at model steps ``record`` (sorted)."""
+    Returns (P, N, len(record), 12): the path states at model steps ``record`` (sorted).
+
+    A path that leaves the numbers (non-finite, or beyond 1e12 in any state) has diverged;
+    from then on its origin's paths are all NaN, because the forecast is their mean and
+    variance, which are NaN once one path is. Such an origin is no longer advanced: the
+    network sees only the origins whose paths are all alive. The noise is still drawn for
+    every path at every step, so that each alive path gets the draw it would get if none
+    had diverged and the generator's stream goes on the same for the next call."""
     ensemble = isinstance(model, EnsemblePredictor)
     if ensemble:
         p = model.n_members
@@ -154,12 +161,20 @@ def _record_rollout(model: Predictor, s0: np.ndarray, record: np.ndarray,
         p = n_paths if model.predict(s0[:1]).aleatoric_var is not None else 1
     states = np.broadcast_to(s0, (p, *s0.shape)).astype(np.float64).copy()
     out = np.full((p, s0.shape[0], len(record), 12), np.nan)
+    noise = np.empty_like(states)
+    alive = np.arange(s0.shape[0])  # the origins whose paths are all finite
     k_rec = 0
     if record[0] == 0:
         out[:, :, 0] = states
         k_rec = 1
+    last, probabilistic = int(record[-1]), False
     with np.errstate(all="ignore"):
-        for k in range(1, int(record[-1]) + 1):
+        for k in range(1, last + 1):
+            if not len(alive):
+                if probabilistic:  # the rest of this rollout's draws, for the stream
+                    for _ in range(k, last + 1):
+                        rng.standard_normal(out=noise)
+                break
             if ensemble:
                 mean, var = model.member_outputs(states)
             else:
@@ -168,14 +183,16 @@ def _record_rollout(model: Predictor, s0: np.ndarray, record: np.ndarray,
                 var = (None if pred.aleatoric_var is None
                        else pred.aleatoric_var.reshape(states.shape))
             states = np.asarray(mean, dtype=np.float64)
-            if var is not None:
-                states = states + np.sqrt(np.maximum(var, 0.0)) * rng.standard_normal(states.shape)
-            bad = ~np.all(np.isfinite(states), axis=-1)
-            states[bad] = np.nan  # a diverged path stays diverged
+            probabilistic = var is not None
+            if probabilistic:
+                rng.standard_normal(out=noise)
+                states = states + np.sqrt(np.maximum(var, 0.0)) * noise[:, alive]
             # a path far outside any flight stops being advanced (it has diverged anyway)
-            states[np.any(np.abs(states) > 1e12, axis=-1)] = np.nan
+            ok = np.all(np.abs(states) <= 1e12, axis=(0, 2))  # False for NaN and inf too
+            if not ok.all():
+                alive, states = alive[ok], states[:, ok]
             while k_rec < len(record) and record[k_rec] == k:
-                out[:, :, k_rec] = states
+                out[:, alive, k_rec] = states
                 k_rec += 1
     return out
 

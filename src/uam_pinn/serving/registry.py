@@ -308,15 +308,15 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
     name, metric = kind.name, kind.metric
     existing = find_version(tracking_uri, digest, kind) if digest is not None else None
     if existing is not None:
-        version = str(existing)
-        recorded = client.get_model_version(name, version).tags.get(DATA_TAG)
+        version = int(existing)
+        recorded = client.get_model_version(name, str(version)).tags.get(DATA_TAG)
         if recorded is None and data_digest is not None:  # registered before the tag existed
             client.set_model_version_tag(name, version, DATA_TAG, data_digest)
         data_digest = recorded or data_digest
     else:
         if model_uri is None:
             raise ValueError("no model to register: nothing registered with these files yet")
-        version = mlflow.register_model(model_uri, name).version
+        version = int(mlflow.register_model(model_uri, name).version)
         client.set_model_version_tag(name, version, metric, f"{score!r}")
         if digest is not None:
             client.set_model_version_tag(name, version, DIGEST_TAG, digest)
@@ -325,7 +325,7 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
     try:
         champ = client.get_model_version_by_alias(name, CHAMPION)
         champ_score = _score_of(champ, metric)
-        champ_version = champ.version
+        champ_version = int(champ.version)
         champ_data = champ.tags.get(DATA_TAG)
     except MlflowException:
         champ_score, champ_version, champ_data = float("inf"), None, None
@@ -336,7 +336,7 @@ def _register_and_promote(client, model_uri, tracking_uri, score, run_id, digest
     elif other_data:
         same = [v for v in client.search_model_versions(
                     f"name = '{name}' and tags.{DATA_TAG} = '{data_digest}'")
-                if str(v.version) != version]
+                if int(v.version) != version]
         best = min(same, key=lambda v: _score_of(v, metric), default=None)
         bar = _score_of(best, metric) if best is not None else float("inf")
         promote = bool(np.isfinite(score) and score < bar)
