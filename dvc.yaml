@@ -809,6 +809,7 @@ stages:
       - reports/metrics/register.json
       - reports/tables/table1.json
       - reports/tables/extra_physics_seeds.json
+      - reports/tables/extra_forecast_seeds.json
     outs:
       - reports/REPORT.md:
           cache: false

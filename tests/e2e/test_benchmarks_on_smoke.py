@@ -1,6 +1,7 @@
-"""The research benchmarks (benchmarks/forecast_ablation.py, benchmarks/physics_seeds.py) on
-tiny settings, on the smoke pipeline's data and models (its frozen copy: the workspace as the
-smoke ``dvc repro`` left it, which no test changes, so this module runs on either worker)."""
+"""The research benchmarks (benchmarks/forecast_ablation.py, physics_seeds.py and
+forecast_seeds.py) on tiny or smoke settings, on the smoke pipeline's data and models (its
+frozen copy: the workspace as the smoke ``dvc repro`` left it, which no test changes, so this
+module runs on either worker)."""
 
 from __future__ import annotations
 
@@ -79,6 +80,43 @@ def test_physics_seeds_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: P
     assert len(found) == 2 and all(v.label != report.HOLDS for _, _, v in found)
     md = (tmp_path / "extra_physics_seeds.md").read_text()
     assert md.count("| t1-") == 2 and "Commit " in md
+    bad = subprocess.run([sys.executable, str(script), "--seeds", "0", "--out-dir", str(tmp_path / "x")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--seeds 0: must be at least 1" in bad.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_forecast_seeds_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:
+    """benchmarks/forecast_seeds.py on the smoke pipeline: seed 0 is the pipeline's own model
+    (trained with these params), scored exactly as the forecast stage scores it, so its
+    medians are the stage's; seed 1 is trained here and differs; the pooled claims and the
+    targets cover both forecasters, and two seeds can never read 'holds'."""
+    _ok(smoke["repro"])
+    root = smoke["frozen"]
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "forecast_seeds.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--seeds", "2", "--params", str(root / "params.yaml"),
+         "--data-dir", str(root / "data" / "processed"), "--models-dir", str(root / "models"),
+         "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((tmp_path / "extra_forecast_seeds.json").read_text())
+    assert doc["seed0_from_pipeline"] is True and doc["n_seeds"] == 2
+    assert doc["train_seeds"][1] - doc["train_seeds"][0] == 1000
+    stage = json.loads((root / "reports" / "metrics" / "forecast.json").read_text())
+    hs = [f"{h:g}" for h in doc["horizons_s"]]
+    for name in ("forecaster", "forecaster_plan"):
+        seed0, seed1 = doc["per_seed"][name]
+        per_h = stage["splits"]["test"]["models"][name]["horizons"]
+        assert seed0["median_ft"] == [per_h[h]["pos_err_median_ft"] for h in hs]
+        assert seed0["train_s"] is None and seed1["train_s"] > 0
+        assert seed1["median_ft"] != seed0["median_ft"]  # the seed changes the model
+        assert {c["other"] for c in doc["claims"] if c["model"] == name} >= {
+            "constant_velocity", "imm"}
+        assert any(t["model"] == name for t in doc["targets"])
+    assert all(c["verdict"] != "holds" for c in doc["claims"])
+    assert all(t["verdict"] != "holds" for t in doc["targets"])
+    md = (tmp_path / "extra_forecast_seeds.md").read_text()
+    assert md.count("| pooled [95 %] |") == 2 and "commit" in md
     bad = subprocess.run([sys.executable, str(script), "--seeds", "0", "--out-dir", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--seeds 0: must be at least 1" in bad.stderr

@@ -434,3 +434,38 @@ def test_report_names_the_registered_version_and_whether_it_is_the_champion(
 
 def test_report_without_register_metrics_says_so() -> None:
     assert "No register metrics found" in report.render(make_metrics())
+
+
+def _seeds_doc() -> dict[str, Any]:
+    return {"n_seeds": 3, "horizons_s": [1.0, 5.0], "seed0_from_pipeline": True,
+            "provenance": {"when": "2026-12-24", "commit": "abc1234", "test_md5": "7a13bac7bf93"},
+            "pooled_median_ft": {"forecaster": [[0.56, 0.52, 0.61], [None, None, None]]},
+            "targets": [{"model": "forecaster", "target": "t1", "verdict": "holds",
+                         "reason": "r1"},
+                        {"model": "forecaster", "target": "t2", "verdict": "does not hold",
+                         "reason": "r2"},
+                        {"model": "forecaster", "target": "t3", "verdict": "does not hold",
+                         "reason": "r3"}]}
+
+
+def test_forecast_seeds_section_shows_the_pooled_medians_and_the_targets() -> None:
+    assert report._forecast_seeds({}) == []
+    same = {"forecast_seeds": _seeds_doc(),
+            "register": {"test_data_md5": "7a13bac7bf939cd2aac447e505b4e8f3"}}
+    text = "\n".join(report._forecast_seeds(same))
+    flat = " ".join(text.split())  # the tables pad their columns
+    assert "### The forecasters over 3 training seeds" in text
+    assert "| forecaster | 0.56 [0.52, 0.61] | diverged |" in flat
+    assert "Targets: 1 hold, 2 do not hold, 0 inconclusive." in text
+    assert "| forecaster | t2 | does not hold | r2 |" in flat
+    assert "is the pipeline's model" in text and "NOT the test data" not in text
+    other = dict(same, register={"test_data_md5": "0" * 32})
+    assert "NOT the test data of the rest of this report" in "\n".join(
+        report._forecast_seeds(other))
+
+
+def test_load_metrics_reads_the_forecast_seeds_table(tmp_path: Path) -> None:
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "tables").mkdir()
+    (tmp_path / "tables" / "extra_forecast_seeds.json").write_text(json.dumps(_seeds_doc()))
+    assert report.load_metrics(tmp_path)["forecast_seeds"]["n_seeds"] == 3

@@ -311,7 +311,8 @@ def _forecast(m: dict) -> list[str]:
            "segments; a diverged forecast (error > 10x constant velocity's, outside the flight "
            "envelope, or non-finite) counts as an infinite error and as uncovered, so a median "
            "reads 'diverged' once half the forecasts have. One training seed: no claim about a "
-           "trained model can read 'holds' yet (the rules need 3). Chosen on the validation "
+           "trained model can read 'holds' in these tables (the rules need 3; the forecasters "
+           "over 3 seeds: the last table of this section). Chosen on the validation "
            f"split only: the kinematic baselines' Gaussian spreads per horizon and axis, the "
            f"IMM's noise densities (q_cv {fmt(imm.get('q_cv'))}, q_ca {fmt(imm.get('q_ca'))}, "
            f"q_ct {fmt(imm.get('q_ct'))}, grid of {imm.get('grid_points', 'n/a')} on "
@@ -329,7 +330,43 @@ def _forecast(m: dict) -> list[str]:
     if "test" in summary["splits"]:
         out += ["### Differences of median error (test) and verdicts", "",
                 fc.claims_table(summary, "test"), ""]
+    out += _forecast_seeds(m)
     return out
+
+
+def _forecast_seeds(m: dict) -> list[str]:
+    """The forecasters over training seeds (``benchmarks/forecast_seeds.py``), if run: the
+    pooled medians and the issue's targets; the pooled claims are in its own table."""
+    doc = m.get("forecast_seeds")
+    if not isinstance(doc, dict) or not doc.get("targets"):
+        return []
+    n, prov = doc.get("n_seeds"), doc.get("provenance") or {}
+    data = str((m.get("register") or {}).get("test_data_md5") or "")
+    same = bool(data) and data.startswith(str(prov.get("test_md5") or "-"))
+    hs = [f"{h:g} s" for h in doc.get("horizons_s") or []]
+    rows = []
+    for model, cells in (doc.get("pooled_median_ft") or {}).items():
+        rows.append([model, *[("diverged" if c[0] is None else f"{fmt(c[0])} [{fmt(c[1])}, "
+                               f"{fmt(c[2])}]") for c in cells]])
+    targets = [[t.get("model"), t.get("target"), t.get("verdict"), t.get("reason")]
+               for t in doc["targets"]]
+    counts = {v: sum(t.get("verdict") == v for t in doc["targets"])
+              for v in (HOLDS, FAILS, INCONCLUSIVE)}
+    return [f"### The forecasters over {n} training seeds", "",
+            f"`python benchmarks/forecast_seeds.py` ({prov.get('when')}, commit "
+            f"{prov.get('commit')}, test data md5 {prov.get('test_md5')}"
+            + ("" if same else ", NOT the test data of the rest of this report") + "): seed k "
+            "trains with base.seed + 1000 k, seed 0 "
+            + ("is the pipeline's model" if doc.get("seed0_from_pipeline") else
+               "was trained there too")
+            + "; each seed scored as the forecast stage scores its model, the seeds' forecasts "
+            "pooled and bootstrapped by whole test segments. Median 3-D error (ft) [95 %]; the "
+            "claims against constant velocity, the IMM and plan following over the pooled "
+            "seeds: tables/extra_forecast_seeds.md.", "",
+            _table(rows, ["model (seeds pooled)", *hs]), "",
+            f"Targets: {counts[HOLDS]} hold, {counts[FAILS]} do not hold, "
+            f"{counts[INCONCLUSIVE]} inconclusive.", "",
+            _table(targets, ["model", "target", "verdict", "why"]), ""]
 
 
 def _conflict(m: dict) -> list[str]:
@@ -587,11 +624,14 @@ def _read_json(path: Path) -> dict:
 
 
 def load_metrics(reports_dir: Path) -> dict[str, dict]:
-    """Every ``metrics/*.json`` by file stem, ``tables/table1.json`` as "table1" and
-    ``tables/extra_physics_seeds.json`` (``benchmarks/physics_seeds.py``) as "physics_seeds"."""
+    """Every ``metrics/*.json`` by file stem, ``tables/table1.json`` as "table1",
+    ``tables/extra_physics_seeds.json`` (``benchmarks/physics_seeds.py``) as "physics_seeds"
+    and ``tables/extra_forecast_seeds.json`` (``benchmarks/forecast_seeds.py``) as
+    "forecast_seeds"."""
     reports_dir = Path(reports_dir)
     metrics = {p.stem: _read_json(p) for p in sorted((reports_dir / "metrics").glob("*.json"))}
-    for stem, key in (("table1", "table1"), ("extra_physics_seeds", "physics_seeds")):
+    for stem, key in (("table1", "table1"), ("extra_physics_seeds", "physics_seeds"),
+                      ("extra_forecast_seeds", "forecast_seeds")):
         path = reports_dir / "tables" / f"{stem}.json"
         if path.is_file():
             metrics[key] = _read_json(path)
