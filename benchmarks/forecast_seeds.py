@@ -347,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         "horizons_s": hs, "n_seeds": len(seeds), "train_seeds": seeds, "tiny": args.tiny,
         "seed0_from_pipeline": from_pipeline,
         "per_seed": {name: [{"seed": seeds[k], "train_s": train_s[k][name],
+                             "net_seed": int(models[k][name].net.seed),
                              "median_ft": [fc_report._f(x.pos_err_median_ft) for x in
                                            results["test"][k].scores[name].horizons],
                              "diverged": int(sum(x.n_diverged for x in

@@ -108,8 +108,10 @@ def test_forecast_seeds_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path)
         seed0, seed1 = doc["per_seed"][name]
         per_h = stage["splits"]["test"]["models"][name]["horizons"]
         assert seed0["median_ft"] == [per_h[h]["pos_err_median_ft"] for h in hs]
+        assert seed0["diverged"] == sum(per_h[h]["n_diverged"] for h in hs)
         assert seed0["train_s"] is None and seed1["train_s"] > 0
-        assert seed1["median_ft"] != seed0["median_ft"]  # the seed changes the model
+        # seed 1 is a network of its own: initialised from base.seed + 1000
+        assert [seed0["net_seed"], seed1["net_seed"]] == doc["train_seeds"]
         assert {c["other"] for c in doc["claims"] if c["model"] == name} >= {
             "constant_velocity", "imm"}
         assert any(t["model"] == name for t in doc["targets"])

@@ -395,7 +395,10 @@ def test_register_stage_rerun_on_the_same_files_reuses_their_version(served) -> 
     again = json.loads((tmp / "register_again.json").read_text())
     assert again["registered_version"] == served["register"]["registered_version"] == 1
     assert "same model files as v1" in again["reason"]
-    assert again["is_champion"] is True and again["champion_version"] == 1, again
+    # the decision names the champion the alias points to (other tests of this module may
+    # have promoted a later version) and says whether that is v1
+    champ = int(client.get_model_version_by_alias(serving.REGISTERED_NAME, "champion").version)
+    assert again["champion_version"] == champ and again["is_champion"] is (champ == 1), again
     after = sorted(int(v.version) for v in client.search_model_versions(
         f"name = '{serving.REGISTERED_NAME}'"))
     assert after == before
