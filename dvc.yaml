@@ -631,6 +631,7 @@ stages:
       - src/uam_pinn/pipeline/stage.py
       - src/uam_pinn/pipeline/lockfile.py
       - src/uam_pinn/pipeline/headline.py
+      - src/uam_pinn/pipeline/forecast_config.py
       - data/processed/train.parquet
       - data/processed/val.parquet
       - data/processed/test.parquet

@@ -80,8 +80,10 @@ ensemble:
   ray_cpus_per_shard: 1.0   # CPUs per shard task (also its torch threads unless train.threads)
   ray_gpus_per_shard: 0.0   # GPUs per shard task (with train.device auto/cuda)
 
-train:                      # paper Table 2
-  epochs: 100
+train:                      # paper Table 2, but for epochs
+  epochs: 50                # Table 2: 100 (Table 1's t1-optimal row trains 100); 50 keeps the default
+                            # repro within 30 min on a 2-core VM at ~110 GFLOP/s (100: PINN 6.4 min,
+                            # physics-free 4.3 min there)
   lr: 0.005                 # Table 2's best value; the paper's text says 1e-5
   batch_size: 256
   stride: 200               # one pair every 200 samples (1 s): ~14,000 pairs/epoch from 699 training
@@ -148,6 +150,8 @@ forecast:                   # the forecast protocol (docs/design.md), every mode
   imm_tune_origins: 2000    # validation origins the IMM noise grid search sees
   n_paths: 2                # sample paths of a single probabilistic model (GMR: 21 ms per step at 8 paths);
                             # ensembles: one path per member
+  max_members: 10           # the 5 ms one-step ensembles (PINN, physics-free) roll out their first 10
+                            # members here, as in the conflict stage (all 50: 336 s of the stage's 492 s)
   n_boot: 1000              # paired bootstrap resamples (over segments) per interval
 
 encounters:                 # pairs of aircraft flown towards each other (stage encounters)

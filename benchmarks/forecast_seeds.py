@@ -43,10 +43,9 @@ from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
 from uam_pinn.evaluation import bootstrap, verdicts
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation.forecast_metrics import score
-from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.models.forecaster import Forecaster, load_forecaster
-from uam_pinn.models.kalman import ImmConfig
 from uam_pinn.models.kinematic import Forecast
+from uam_pinn.pipeline.forecast_config import forecast_settings
 from uam_pinn.pipeline.forecaster_config import forecaster_config
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.reporting import forecast as fc_report
@@ -283,13 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds < 1:
         ap.error(f"--seeds {args.seeds}: must be at least 1")
     params = load_params(args.params)
-    f = params.forecast
-    settings = fcs.ForecastSettings(
-        protocol=ProtocolConfig(origin_step_s=f.origin_step_s, history_s=f.history_s,
-                                horizons_s=tuple(f.horizons_s), dt_s=params.base.dt_s),
-        fit_window_s=f.fit_window_s, imm=ImmConfig(rate_hz=f.imm_rate_hz),
-        imm_tune_origins=f.imm_tune_origins, n_paths=f.n_paths, n_boot=f.n_boot,
-        seed=params.base.seed)
+    settings = forecast_settings(params)
     configs = {"forecaster": forecaster_config(params),
                "forecaster_plan": forecaster_config(params, plan=True)}
     if args.tiny:

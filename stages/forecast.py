@@ -26,10 +26,9 @@ from uam_pinn import io
 from uam_pinn.data.validate import check_finite, open_segments
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation import suite
-from uam_pinn.evaluation.protocol import ProtocolConfig
 from uam_pinn.models.forecaster import load_forecaster
-from uam_pinn.models.kalman import ImmConfig
 from uam_pinn.pipeline import headline, tracking
+from uam_pinn.pipeline.forecast_config import forecast_settings
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.pipeline.stage import run_cli
 from uam_pinn.reporting import forecast as fc_report
@@ -55,12 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     params = load_params(args.params)
     f = params.forecast
-    settings = fcs.ForecastSettings(
-        protocol=ProtocolConfig(origin_step_s=f.origin_step_s, history_s=f.history_s,
-                                horizons_s=tuple(f.horizons_s), dt_s=params.base.dt_s),
-        fit_window_s=f.fit_window_s, imm=ImmConfig(rate_hz=f.imm_rate_hz),
-        imm_tune_origins=f.imm_tune_origins, n_paths=f.n_paths, n_boot=f.n_boot,
-        seed=params.base.seed)
+    settings = forecast_settings(params)
     # Everything that can be refused is checked before any output is written.
     loaded = suite.load_models(args.models_dir, args.data_dir / "scaler.json")
     models = {name: loaded[name] for name in ROLLED}

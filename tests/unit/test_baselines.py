@@ -558,3 +558,38 @@ def test_first_members_is_the_same_members_weights_unchanged(processed: Path, tm
     assert full.first_members(3) is full and full.first_members(10) is full
     with pytest.raises(ValueError, match="at least one member"):
         full.first_members(0)
+
+
+def test_the_forecast_protocol_rolls_out_only_the_first_max_members(processed: Path,
+                                                                     tmp_path: Path) -> None:
+    """``forecast.max_members``: the protocol's rollout of a 3-member ensemble capped at 2 is
+    the rollout of that ensemble cut to its first 2 members by hand, and differs from all 3."""
+    from test_forecasts import CFG, _frame
+
+    from uam_pinn.evaluation import forecasts as fcs
+
+    params = parse_params({"model": {"hidden": [8, 8]}, "ensemble": {"members": 3, "shards": 1},
+                           "train": {"epochs": 1, "batch_size": 32, "stride": 4,
+                                     "n_segments": 6, "device": "cpu", "threads": 1}})
+    out = tmp_path / "pf"
+    fit.train_ensemble(train_config.physics_free_spec(params), processed, out, tmp_path / "ckpt")
+    full = load_predictor(out)
+    df = _frame(n_seg=2)
+    origins = fcs.origin_set(df, CFG)
+    capped = fcs.ForecastSettings(protocol=CFG, fit_window_s=0.5, imm_tune_origins=10,
+                                  n_boot=100, max_members=2)
+    spreads, imm_cfg, _ = fcs.fit_on_validation(origins, capped)
+    env = fcs.envelope_from(df)
+
+    def rollout(model, settings):
+        _, fc = fcs.forecast_split(origins, {"pf": model}, spreads, imm_cfg, env, settings,
+                                   "test")
+        return fc["pf"]
+
+    got = rollout(full, capped)
+    by_hand = rollout(full.first_members(2), dataclasses.replace(capped, max_members=50))
+    every = rollout(full, dataclasses.replace(capped, max_members=3))
+    assert np.isfinite(got.pos_mean[:, 0]).all()
+    for field in ("pos_mean", "pos_var"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(by_hand, field))
+    assert not np.allclose(every.pos_mean[:, 0], got.pos_mean[:, 0])

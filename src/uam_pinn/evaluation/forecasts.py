@@ -63,6 +63,7 @@ class ForecastSettings:
     imm: kalman.ImmConfig = kalman.ImmConfig()
     imm_tune_origins: int = 2000     # validation origins the IMM grid search sees
     n_paths: int = 8                 # sample paths of a single probabilistic model (GMR)
+    max_members: int = 10            # one-step ensembles roll out their first max_members
     level: float = 0.95
     n_boot: int = 1000
     seed: int = 0
@@ -331,6 +332,8 @@ def forecast_split(origins: OriginSet, models: dict[str, Predictor],
     for i, (name, model) in enumerate(models.items()):
         t0 = time.perf_counter()
         rng = np.random.default_rng([settings.seed, 0xF0, i, 0 if split == "test" else 1])
+        if isinstance(model, EnsemblePredictor):
+            model = model.first_members(settings.max_members)
         forecasts[name] = model_forecast(model, origins, p, rng, settings.n_paths)
         seconds[name] = time.perf_counter() - t0
     for i, (name, fc_model) in enumerate((forecasters or {}).items()):

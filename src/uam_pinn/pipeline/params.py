@@ -353,6 +353,7 @@ class ForecastParams(_Section):
     imm_rate_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 20.0
     imm_tune_origins: Annotated[int, Field(ge=10, le=1_000_000)] = 2000
     n_paths: Annotated[int, Field(ge=2, le=1000)] = 8
+    max_members: Annotated[int, Field(ge=1, le=10_000)] = 10
     n_boot: Annotated[int, Field(ge=100, le=100_000)] = 1000
 
     @model_validator(mode="after")

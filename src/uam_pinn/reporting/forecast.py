@@ -26,6 +26,7 @@ from uam_pinn.reporting.forecast_tables import (
     claims_table,
     figure,
     forecast_table,
+    members_note,
     wide_csv,
 )
 
@@ -131,6 +132,7 @@ def write_outputs(summary: dict, reports: Path) -> list[Path]:
         suffix = "" if split == "test" else f"_{split}"
         md = reports / "tables" / f"forecast{suffix}.md"
         io.write_text(md, f"# Forecast protocol, {split} split (vs the truth)\n\n"
+                      + members_note(summary)
                       + forecast_table(summary, split) + "\n\n## Differences and verdicts\n\n"
                       + claims_table(summary, split) + "\n")
         csv = reports / "plots" / f"forecast_error_vs_horizon{suffix}.csv"

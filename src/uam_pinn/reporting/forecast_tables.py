@@ -55,6 +55,14 @@ def _cov(d: dict) -> str:
     return "n/a" if not cov else "/".join(f"{c:.2f}" for c in cov)
 
 
+def members_note(summary: dict) -> str:
+    """The sentence saying how many members the 5 ms one-step ensembles rolled out."""
+    k = summary.get("settings", {}).get("max_members")
+    return (f"The paper's 5 ms ensembles (PINN, physics-free) roll out their first {k} members "
+            "(`forecast.max_members`); their one-step scores (`evaluate`) use all of them.\n\n"
+            if k else "")
+
+
 def forecast_table(summary: dict, split: str) -> str:
     """Markdown: one row per model; median 3-D position error (ft) with its 95 % bootstrap
     interval at 1, 5, 10, 15 s; 95 % coverage per axis (N/E/D) at 5 and 15 s; diverged count."""

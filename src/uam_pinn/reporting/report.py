@@ -323,6 +323,8 @@ def _forecast(m: dict) -> list[str]:
            "every other model sees the measured history only. Training seeds and the "
            "ablation: tables/extra_forecast_ablation.md. Figure: "
            "figures/extra_forecast_error_vs_horizon.png.", ""]
+    if fc.members_note(summary):
+        out += [fc.members_note(summary).strip(), ""]
     for split in [x for x in fc.SPLIT_ORDER if x in summary["splits"]]:
         s = summary["splits"][split]
         out += [f"### {split} split ({s.get('n_origins')} origins in {s.get('n_segments')} "
