@@ -81,9 +81,8 @@ ensemble:
   ray_gpus_per_shard: 0.0   # GPUs per shard task (with train.device auto/cuda)
 
 train:                      # paper Table 2, but for epochs
-  epochs: 50                # Table 2: 100 (Table 1's t1-optimal row trains 100); 50 keeps the default
-                            # repro within 30 min on a 2-core VM at ~110 GFLOP/s (100: PINN 6.4 min,
-                            # physics-free 4.3 min there)
+  epochs: 50                # Table 2: 100 (Table 1's t1-optimal row trains 100); cut to 50 to keep the
+                            # default repro within 30 minutes on a slow 2-core VM (README)
   lr: 0.005                 # Table 2's best value; the paper's text says 1e-5
   batch_size: 256
   stride: 200               # one pair every 200 samples (1 s): ~14,000 pairs/epoch from 699 training
