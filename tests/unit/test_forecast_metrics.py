@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from uam_pinn.evaluation.forecast_metrics import Envelope, diverged, score
+from uam_pinn.evaluation.forecast_metrics import (
+    RULES,
+    Envelope,
+    diverged,
+    divergence_rules,
+    score,
+)
 from uam_pinn.evaluation.protocol import Forecast
 
 ENV = Envelope(max_speed_fps=300.0)
@@ -44,6 +50,35 @@ def test_divergence_rule_case_by_case():
     assert diverged(inf, np.ones((1, 1)), np.zeros((1, 1, 3)), ENV)[0, 0]
 
 
+def test_each_diverged_forecast_is_counted_under_the_first_rule_it_breaks():
+    n = 7
+    pos = np.zeros((n, 1, 3))
+    pos[:, 0, 0] = [1.0, 11.0, 50.0, 50.0, 1.0, 50.0, 1.0]
+    vel = np.zeros((n, 1, 3))
+    vel[2, 0, 0] = 400.0                     # faster than the envelope, error 50 > 10 x 1 too
+    vel[3, 0, 0] = 400.0                     # the same, variance NaN as well
+    var = np.ones((n, 1, 3))
+    var[3, 0, 2] = np.nan
+    var[4, 0, 0] = -1.0                      # a negative variance
+    att = np.zeros((n, 1, 3))
+    att[5, 0, 1] = np.radians(95.0)          # pitch beyond 90 deg, error 50 as well
+    fc = Forecast(pos_mean=pos, pos_var=var, vel_mean=vel, att_mean=att)
+    cv, truth = np.ones((n, 1)), np.zeros((n, 1, 3))
+    rules = divergence_rules(fc, cv, truth, ENV)
+    assert tuple(rules) == RULES
+    got = {k: np.flatnonzero(v[:, 0]).tolist() for k, v in rules.items()}
+    # 0 and 6 fine; 1 only the ratio; 2 and 5 the envelope (their ratio is not counted again);
+    # 3 and 4 non-finite / negative variance first
+    assert got == {"non_finite": [3, 4], "envelope": [2, 5], "cv_ratio": [1]}
+    union = rules["non_finite"] | rules["envelope"] | rules["cv_ratio"]
+    np.testing.assert_array_equal(union, diverged(fc, cv, truth, ENV))
+    sc = score(fc, truth, np.zeros_like(truth), np.zeros_like(truth), cv, ENV,
+               segment_ids=np.arange(n), accel=np.zeros(n))
+    h = sc.horizons[0]
+    assert h.n_diverged == 5
+    assert h.n_diverged_by_rule == {"non_finite": 2, "envelope": 2, "cv_ratio": 1}
+
+
 def _tiny():
     """4 origins, 2 horizons, truth at 0; origin 3 diverges at h0 and is invalid at h1."""
     pos = np.zeros((4, 2, 3))
@@ -71,6 +106,8 @@ def test_errors_diverged_counts_in_medians_not_means():
     s = _score()
     h0, h1 = s.horizons
     assert (h0.n, h0.n_diverged, h1.n, h1.n_diverged) == (4, 1, 3, 0)
+    assert h0.n_diverged_by_rule == {"non_finite": 0, "envelope": 0, "cv_ratio": 1}
+    assert sum(h1.n_diverged_by_rule.values()) == 0
     assert h0.pos_err_median_ft == pytest.approx(3.5)           # median(3, 4, 1, inf)
     assert h0.pos_err_mean_ft == pytest.approx(8.0 / 3.0)
     assert h0.horiz_err_median_ft == pytest.approx(3.5)         # median(3, 4, 0, inf)

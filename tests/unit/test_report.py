@@ -469,3 +469,48 @@ def test_load_metrics_reads_the_forecast_seeds_table(tmp_path: Path) -> None:
     (tmp_path / "tables").mkdir()
     (tmp_path / "tables" / "extra_forecast_seeds.json").write_text(json.dumps(_seeds_doc()))
     assert report.load_metrics(tmp_path)["forecast_seeds"]["n_seeds"] == 3
+
+
+def _fc_summary(by_rule: bool = True) -> dict:
+    def h(hs, n_div, rules):
+        d = {"horizon_s": hs, "n": 100, "n_diverged": n_div, "pos_err_median_ft": 1.0}
+        if by_rule:
+            d["n_diverged_by_rule"] = dict(zip(("non_finite", "envelope", "cv_ratio"), rules))
+        return d
+
+    models = {"forecaster": {"horizons": {"1": h(1.0, 2, (0, 0, 2)), "5": h(5.0, 1, (0, 0, 1)),
+                                          "15": h(15.0, 5, (1, 3, 1))}},
+              "constant_velocity": {"horizons": {"1": h(1.0, 0, (0, 0, 0)),
+                                                 "5": h(5.0, 0, (0, 0, 0)),
+                                                 "15": h(15.0, 0, (0, 0, 0))}}}
+    return {"splits": {"test": {"models": models}}, "settings": {"max_members": 10}}
+
+
+def test_diverged_table_sums_each_rule_over_horizons_and_leaves_out_clean_models() -> None:
+    from uam_pinn.reporting import forecast_tables as ft
+
+    text = ft.diverged_table(_fc_summary(), "test")
+    lines = text.splitlines()
+    assert len(lines) == 3  # header, rule, one model: constant velocity never diverged
+    # 8 diverged: 1 non-finite, 3 envelope, 4 ratio; 3 of them at 1 and 5 s
+    assert lines[2] == f"| {ft.LABELS['forecaster']} | 8 | 1 | 3 | 4 | 3 |"
+    assert ft.diverged_table(_fc_summary(by_rule=False), "test") == ""  # older JSON
+    clean = _fc_summary()
+    clean["splits"]["test"]["models"].pop("forecaster")
+    assert ft.diverged_table(clean, "test") == "No forecast diverged."
+
+
+def test_forecast_outputs_say_how_many_members_the_ensembles_rolled_out(tmp_path: Path) -> None:
+    from uam_pinn.reporting import forecast as fc_report
+    from uam_pinn.reporting import forecast_tables as ft
+
+    s = _fc_summary()
+    assert "first 10 members" in ft.members_note(s)
+    assert ft.members_note({"splits": {}}) == ""
+    for name in ("plots", "tables", "figures"):
+        (tmp_path / name).mkdir()
+    s["horizons_s"] = [1.0, 5.0, 15.0]
+    s["splits"]["test"]["claims"] = []
+    fc_report.write_outputs(s, tmp_path)
+    md = (tmp_path / "tables" / "forecast.md").read_text()
+    assert "first 10 members" in md and "## Diverged forecasts by rule" in md

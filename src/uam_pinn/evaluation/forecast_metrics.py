@@ -72,6 +72,7 @@ class HorizonScores:
     nll: float | None
     spearman: float | None
     sigma_ratio: float | None
+    n_diverged_by_rule: dict[str, int] | None = None   # ``divergence_rules``: sums to n_diverged
 
 
 @dataclass(frozen=True)
@@ -104,9 +105,17 @@ def _finite_all(a: np.ndarray | None) -> np.ndarray | bool:
     return np.True_ if a is None else np.all(np.isfinite(a), axis=-1)
 
 
-def diverged(fc: Forecast, cv_pos_error: np.ndarray, truth_pos: np.ndarray,
-             envelope: Envelope) -> np.ndarray:
-    """(N, H) bool: which forecasts diverged (rules in the module docstring).
+#: The divergence rules, in the order a forecast is assigned to one (``divergence_rules``).
+RULES = ("non_finite", "envelope", "cv_ratio")
+
+
+def divergence_rules(fc: Forecast, cv_pos_error: np.ndarray, truth_pos: np.ndarray,
+                     envelope: Envelope) -> dict[str, np.ndarray]:
+    """(N, H) bool per rule of the module docstring, each forecast under the first rule of
+    ``RULES`` it breaks, so the masks are disjoint and their union is ``diverged``:
+    ``non_finite`` (a non-finite mean or variance, or a negative variance), ``envelope``
+    (|phi| or |theta| or the NED speed beyond ``envelope``), ``cv_ratio`` (position error above
+    ``CV_ERROR_FACTOR`` x constant velocity's, nothing else broken).
 
     Args:
         fc: the forecasts.
@@ -117,20 +126,30 @@ def diverged(fc: Forecast, cv_pos_error: np.ndarray, truth_pos: np.ndarray,
     """
     err = np.linalg.norm(fc.pos_mean - truth_pos, axis=-1)
     with np.errstate(invalid="ignore"):
-        out = err > CV_ERROR_FACTOR * np.asarray(cv_pos_error)  # False where NaN truth
-    out = out | ~_finite_all(fc.pos_mean) | ~_finite_all(fc.pos_var)
+        ratio = err > CV_ERROR_FACTOR * np.asarray(cv_pos_error)  # False where NaN truth
+    bad = ~_finite_all(fc.pos_mean) | ~_finite_all(fc.pos_var)
+    outside = np.zeros(err.shape, dtype=bool)
     if fc.att_mean is not None:
         with np.errstate(invalid="ignore"):
-            out |= np.any(np.abs(fc.att_mean[..., 0:2]) > envelope.max_angle_rad, axis=-1)
-        out |= ~_finite_all(fc.att_mean)
+            outside |= np.any(np.abs(fc.att_mean[..., 0:2]) > envelope.max_angle_rad, axis=-1)
+        bad = bad | ~_finite_all(fc.att_mean)
     if fc.vel_mean is not None:
         with np.errstate(invalid="ignore"):
-            out |= np.linalg.norm(fc.vel_mean, axis=-1) > envelope.max_speed_fps
-        out |= ~_finite_all(fc.vel_mean)
+            outside |= np.linalg.norm(fc.vel_mean, axis=-1) > envelope.max_speed_fps
+        bad = bad | ~_finite_all(fc.vel_mean)
     if fc.pos_var is not None:
         with np.errstate(invalid="ignore"):
-            out |= np.any(fc.pos_var < 0, axis=-1)
-    return np.asarray(out, dtype=bool)
+            bad = bad | np.any(fc.pos_var < 0, axis=-1)
+    bad = np.broadcast_to(np.asarray(bad, dtype=bool), err.shape)
+    return {"non_finite": bad.copy(), "envelope": outside & ~bad,
+            "cv_ratio": np.asarray(ratio, dtype=bool) & ~outside & ~bad}
+
+
+def diverged(fc: Forecast, cv_pos_error: np.ndarray, truth_pos: np.ndarray,
+             envelope: Envelope) -> np.ndarray:
+    """(N, H) bool: which forecasts diverged (any rule of ``divergence_rules``)."""
+    rules = divergence_rules(fc, cv_pos_error, truth_pos, envelope)
+    return np.asarray(rules["non_finite"] | rules["envelope"] | rules["cv_ratio"], dtype=bool)
 
 
 def _median_mean(err: np.ndarray, div: np.ndarray) -> tuple[float | None, float | None]:
@@ -185,7 +204,9 @@ def score(fc: Forecast, truth_pos: np.ndarray, truth_vel_ned: np.ndarray | None,
         raise ValueError(f"truth_pos {truth_pos.shape}, forecast {fc.pos_mean.shape}")
     accel = np.asarray(accel, dtype=np.float64).reshape(n)
     ok = np.all(np.isfinite(truth_pos), axis=-1)
-    div = diverged(fc, cv_pos_error, truth_pos, envelope) & ok
+    rules = {k: v & ok for k, v in divergence_rules(fc, cv_pos_error, truth_pos,
+                                                     envelope).items()}
+    div = rules["non_finite"] | rules["envelope"] | rules["cv_ratio"]
     with np.errstate(invalid="ignore"):
         e = fc.pos_mean - truth_pos
         err3 = np.linalg.norm(e, axis=-1)
@@ -242,7 +263,8 @@ def score(fc: Forecast, truth_pos: np.ndarray, truth_vel_ned: np.ndarray | None,
             horiz_err_mean_ft=meanh, vert_err_median_ft=medv, vert_err_mean_ft=meanv,
             vel_err_median_fps=mv[0], vel_err_mean_fps=mv[1], att_err_median_deg=ma[0],
             att_err_mean_deg=ma[1], coverage=cov, band_width_ft=width, crps_ft=crps_ft,
-            nll=nll, spearman=rho, sigma_ratio=ratio))
+            nll=nll, spearman=rho, sigma_ratio=ratio,
+            n_diverged_by_rule={k: int(v[m, j].sum()) for k, v in rules.items()}))
     return ForecastScores(horizons=tuple(rows), pos_error=pos_error, covered=covered,
                           covered_axes=covered_axes, diverged=div, valid=ok,
                           segment_ids=np.asarray(segment_ids).reshape(n), level=level)

@@ -24,6 +24,7 @@ from uam_pinn.evaluation.forecasts import (
 from uam_pinn.reporting.forecast_tables import (
     TABLE_HORIZONS,
     claims_table,
+    diverged_table,
     figure,
     forecast_table,
     members_note,
@@ -125,6 +126,14 @@ def _json_safe(obj):
     return obj
 
 
+def _diverged_section(summary: dict, split: str) -> str:
+    table = diverged_table(summary, split)
+    return ("\n\n## Diverged forecasts by rule\n\nEach diverged forecast under the first rule "
+            "it breaks (non-finite, then the envelope: |phi| or |theta| > 90 deg or speed > 2x "
+            "the training maximum, then the error ratio to constant velocity at the same origin "
+            "and horizon).\n\n" + table) if table else ""
+
+
 def write_outputs(summary: dict, reports: Path) -> list[Path]:
     """forecast tables (test, OOD, claims), the wide plot CSV and the figure."""
     written = []
@@ -133,7 +142,8 @@ def write_outputs(summary: dict, reports: Path) -> list[Path]:
         md = reports / "tables" / f"forecast{suffix}.md"
         io.write_text(md, f"# Forecast protocol, {split} split (vs the truth)\n\n"
                       + members_note(summary)
-                      + forecast_table(summary, split) + "\n\n## Differences and verdicts\n\n"
+                      + forecast_table(summary, split) + _diverged_section(summary, split)
+                      + "\n\n## Differences and verdicts\n\n"
                       + claims_table(summary, split) + "\n")
         csv = reports / "plots" / f"forecast_error_vs_horizon{suffix}.csv"
         io.write_text(csv, wide_csv(summary, split))

@@ -82,6 +82,37 @@ def forecast_table(summary: dict, split: str) -> str:
     return "\n".join(lines)
 
 
+#: Columns of the diverged-by-rule table: rule key -> heading (``forecast_metrics.RULES``).
+RULE_HEADS = {"non_finite": "non-finite", "envelope": "outside the flight envelope",
+              "cv_ratio": "error > 10x constant velocity's (only)"}
+
+
+def diverged_table(summary: dict, split: str) -> str:
+    """Markdown: each model's diverged forecasts (all horizons) by the rule that flagged them,
+    and how many of those were at horizons of 5 s or less; models with none are left out.
+    Empty when the summary has no per-rule counts (older runs)."""
+    s = summary["splits"][split]
+    head = ["model", "diverged", *RULE_HEADS.values(), "of which at <= 5 s"]
+    rows = []
+    for name in _ordered(s["models"]):
+        per = s["models"][name]["horizons"]
+        by = [v.get("n_diverged_by_rule") for v in per.values()]
+        if any(b is None for b in by):
+            return ""
+        total = sum(v.get("n_diverged") or 0 for v in per.values())
+        if not total:
+            continue
+        sums = [sum(b[k] for b in by) for k in RULE_HEADS]
+        short = sum(v.get("n_diverged") or 0 for v in per.values()
+                    if (v.get("horizon_s") or 0.0) <= 5.0)
+        rows.append([LABELS.get(name, name), str(total), *map(str, sums), str(short)])
+    if not rows:
+        return "No forecast diverged."
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
 def claims_table(summary: dict, split: str) -> str:
     """Markdown: differences of median error with paired bootstrap intervals and verdicts."""
     rows = summary["splits"][split]["claims"]

@@ -329,6 +329,13 @@ def _forecast(m: dict) -> list[str]:
         s = summary["splits"][split]
         out += [f"### {split} split ({s.get('n_origins')} origins in {s.get('n_segments')} "
                 "segments)", "", fc.forecast_table(summary, split), ""]
+    for split in [x for x in fc.SPLIT_ORDER if x in summary["splits"]]:
+        table = fc.diverged_table(summary, split)
+        if table:
+            out += [f"### Diverged forecasts by rule ({split})", "",
+                    "Each under the first rule it breaks: non-finite, outside the flight "
+                    "envelope, error > 10x constant velocity's at the same origin and horizon.",
+                    "", table, ""]
     if "test" in summary["splits"]:
         out += ["### Differences of median error (test) and verdicts", "",
                 fc.claims_table(summary, "test"), ""]
