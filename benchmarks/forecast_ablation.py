@@ -1,7 +1,8 @@
 """The forecaster ablation and its training seeds (issue: a forecaster worth using, item 10).
 
     python benchmarks/forecast_ablation.py                # default params, 3 seeds of the two
-                                                          # headline rows (~20 min on 2 cores)
+                                                          # headline rows (22 trainings: 33 min on
+                                                          # a 2-core VM at ~110 GFLOP/s)
     python benchmarks/forecast_ablation.py --seeds 1      # one seed each
     python benchmarks/forecast_ablation.py --tiny --out-dir /tmp/abl   # seconds (tests)
     python benchmarks/forecast_ablation.py --only "+ grey-box forces,+ lambda x EoM"
@@ -21,7 +22,7 @@ Trains each variant of the forecaster on the processed train split (early stoppi
 validation), scores it with the forecast protocol on the test split against the truth, and
 writes ``extra_forecast_ablation.{md,json}`` to ``--out-dir`` (default ``reports/tables``).
 The paper's PINN row is read from the forecast stage's ``reports/metrics/forecast.json`` (it
-is the pipeline's own rollout of the committed PINN). Not part of ``dvc repro``: the ~10
+is the pipeline's own rollout of the committed PINN). Not part of ``dvc repro``: the 22
 trainings do not fit its 30-minute budget; the table says which commit and data it used.
 """
 
