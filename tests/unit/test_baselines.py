@@ -540,13 +540,18 @@ def test_two_saves_of_one_gmr_are_byte_identical(tmp_path: Path) -> None:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
 
-def test_first_members_is_the_same_members_weights_unchanged(processed: Path, tmp_path: Path) -> None:
+def _three_members(processed: Path, tmp_path: Path) -> EnsemblePredictor:
+    """A 3-member physics-free ensemble trained one epoch on the tiny processed data."""
     params = parse_params({"model": {"hidden": [8, 8]}, "ensemble": {"members": 3, "shards": 1},
                            "train": {"epochs": 1, "batch_size": 32, "stride": 4,
                                      "n_segments": 6, "device": "cpu", "threads": 1}})
     out = tmp_path / "pf"
     fit.train_ensemble(train_config.physics_free_spec(params), processed, out, tmp_path / "ckpt")
-    full = load_predictor(out)
+    return load_predictor(out)
+
+
+def test_first_members_is_the_same_members_weights_unchanged(processed: Path, tmp_path: Path) -> None:
+    full = _three_members(processed, tmp_path)
     states = segments_frame(2, 5, seed=33)[list(STATES)].to_numpy()
     two = full.first_members(2)
     assert two.n_members == 2 and two.config["members"] == 2 and full.n_members == 3
@@ -568,12 +573,7 @@ def test_the_forecast_protocol_rolls_out_only_the_first_max_members(processed: P
 
     from uam_pinn.evaluation import forecasts as fcs
 
-    params = parse_params({"model": {"hidden": [8, 8]}, "ensemble": {"members": 3, "shards": 1},
-                           "train": {"epochs": 1, "batch_size": 32, "stride": 4,
-                                     "n_segments": 6, "device": "cpu", "threads": 1}})
-    out = tmp_path / "pf"
-    fit.train_ensemble(train_config.physics_free_spec(params), processed, out, tmp_path / "ckpt")
-    full = load_predictor(out)
+    full = _three_members(processed, tmp_path)
     df = _frame(n_seg=2)
     origins = fcs.origin_set(df, CFG)
     capped = fcs.ForecastSettings(protocol=CFG, fit_window_s=0.5, imm_tune_origins=10,

@@ -323,8 +323,9 @@ def _forecast(m: dict) -> list[str]:
            "every other model sees the measured history only. Training seeds and the "
            "ablation: tables/extra_forecast_ablation.md. Figure: "
            "figures/extra_forecast_error_vs_horizon.png.", ""]
-    if fc.members_note(summary):
-        out += [fc.members_note(summary).strip(), ""]
+    note = fc.members_note(summary)
+    if note:
+        out += [note.strip(), ""]
     for split in [x for x in fc.SPLIT_ORDER if x in summary["splits"]]:
         s = summary["splits"][split]
         out += [f"### {split} split ({s.get('n_origins')} origins in {s.get('n_segments')} "
