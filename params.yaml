@@ -115,7 +115,8 @@ forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1
   hidden: [128, 128]
   activation: relu
   epochs: 8                 # early stopping on the validation split (patience)
-  lr: 0.001
+  lr: 0.003                 # peak learning rate; with lr_schedule cosine annealed to 0 over the epochs
+  lr_schedule: cosine       # constant | cosine (chosen on validation, docs/design.md "The forecaster")
   batch_size: 512
   unroll: 5                 # steps unrolled per training sequence (its own predictions fed back)
   step_decay: 1.0           # weight of unroll step k: step_decay^k

@@ -145,7 +145,7 @@ def in_process(model: fcm.Forecaster, pool: list, horizons_s: list[float], n: in
 
 def network_floor(model: fcm.Forecaster, pool: list, n: int, warmup: int) -> dict:
     """p50 (us) of the ensemble network alone on one learned step's input (all members, the
-    sampled paths of one history), float64 as in a rollout: the part of a step no code
+    mean path and the sampled paths of one history), float64 as in a rollout: the part of a step no code
     outside the matrix products can remove. Times the step's real input: the features of the
     first history's buffer, repeated for the paths."""
     head = model._inference_head()
@@ -155,7 +155,7 @@ def network_floor(model: fcm.Forecaster, pool: list, n: int, warmup: int) -> dic
         pts = fcm.plan_points(pool[0][1][None], model.feature, 1)[:, 0]
     feats = (fcm.step_inputs(buf, pts) - model._norm_np[0]) / model._norm_np[1]
     x = torch.from_numpy(np.repeat(feats[None], model.n_members, 0).repeat(
-        SAMPLES_PER_MEMBER, 1))  # (M, S, F)
+        1 + SAMPLES_PER_MEMBER, 1))  # (M, 1 + S, F): each member's mean path and its samples
 
     def call(_: int) -> None:
         with torch.no_grad():
@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             n_pool = max(n_pool, len(pool))
             name = "untrained forecaster" if tiny_model else f"`{_rel(folder)}`"
             steps = math.ceil(max(hz) / model.feature.step_s - 1e-9)
-            paths = model.n_members * SAMPLES_PER_MEMBER
+            paths = model.n_members * (1 + SAMPLES_PER_MEMBER)  # + each member's mean path
             local = in_process(model, pool, hz, n, warmup)
             floor = network_floor(model, pool, 10 * n, warmup)
             plan = (f" + its flight plan ({pool[0][1].shape[0]} samples)" if model.uses_plan
@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {name}: work per forecast | history of {model.feature.n_samples} samples "
                 f"({model.feature.history_s:g} s), then {steps} sequential learned steps of "
                 f"{model.feature.step_s:g} s to {max(hz):g} s, each over {model.n_members} "
-                f"members x {SAMPLES_PER_MEMBER} samples = {paths} paths "
+                f"members x (1 mean path + {SAMPLES_PER_MEMBER} samples) = {paths} paths "
                 f"(p50 / steps = {1e3 * local['p50'] / steps:.0f} us) |",
                 f"| {name}: the network alone on one step's {paths} paths (float64 weights "
                 f"{floor['mib']:.1f} MiB), p50; x {steps} steps = the least a forecast can take "

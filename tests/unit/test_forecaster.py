@@ -93,20 +93,26 @@ def test_absolute_input_would_break_equivariance() -> None:
     assert np.abs(fc.features(bent) - f0).max() > 0.1
 
 
-def constant_increment_model(d_fwd: float, d_down: float, d_psi: float) -> Forecaster:
+def constant_increment_model(d_fwd: float, d_down: float, d_psi: float,
+                             sigma_fwd: float = 0.0) -> Forecaster:
     """A forecaster whose every member predicts the same known local increment with tiny
-    variance: zero weights, so the normalised mean is 0 and the increment is inc_mean."""
+    variance: zero weights, so the normalised mean is 0 and the increment is inc_mean. With
+    ``sigma_fwd`` > 0 the forward increment has that standard deviation (ft per step)."""
     feature = FeatureConfig()
     net = NetworkConfig(members=2, hidden=(8,))
     head = build_head(feature, net)
+    std = torch.full((12,), 1e-3, dtype=torch.float64)
     with torch.no_grad():
         for p in head.body.parameters():
             p.zero_()
         head.body.biases[-1][..., 12:] = -30.0  # softplus -> ~1e-13, +1e-6 floor
+        if sigma_fwd > 0:  # normalised variance 1 - 1e-6 (softplus^-1), times std^2
+            head.body.biases[-1][..., 12] = math.log(math.expm1(1.0 - 1e-6))
+            std[0] = sigma_fwd
     inc = np.zeros(12)
     inc[[0, 2, 11]] = d_fwd, d_down, d_psi
     norm = FeatureNorm(torch.zeros(feature.n_features), torch.ones(feature.n_features),
-                       torch.from_numpy(inc), torch.full((12,), 1e-3, dtype=torch.float64))
+                       torch.from_numpy(inc), std)
     return Forecaster(feature, net, head, norm)
 
 
@@ -143,20 +149,44 @@ def test_composition_is_exact_straight_and_turning() -> None:
 
 def test_aleatoric_spread_grows_with_horizon() -> None:
     model = random_forecaster(members=4)
-    out = model.forecast(turning_history(3, seed=9), [0.5, 2.0, 5.0], samples_per_member=8)
+    hist = turning_history(3, seed=9)
+    out = model.forecast(hist, [0.5, 2.0, 5.0], samples_per_member=8)
     for k in ("mean", "epistemic_var", "aleatoric_var", "total_var"):
         assert getattr(out, k).shape == (3, 3, 12), k
     assert (out.aleatoric_var >= 0).all() and (out.epistemic_var >= 0).all()
     np.testing.assert_allclose(out.total_var, out.epistemic_var + out.aleatoric_var,
                                rtol=1e-12, atol=0)
-    # law of total variance: the sum is the variance over all paths, computed directly
-    direct = model.rollout(turning_history(3, seed=9), [0.5, 2.0, 5.0], np.random.default_rng(0),
-                           samples_per_member=8)
-    np.testing.assert_allclose(out.total_var, direct.var, rtol=1e-9)
-    np.testing.assert_allclose(out.mean, direct.mean, rtol=1e-12, atol=1e-9)
+    # the point forecast and the epistemic part come from the members' mean paths (no draws)
+    centre = model.rollout(hist, [0.5, 2.0, 5.0], sample_aleatoric=False)
+    np.testing.assert_allclose(out.mean, centre.mean, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(out.epistemic_var, centre.var, rtol=1e-9, atol=1e-12)
+    sampled = model.rollout(hist, [0.5, 2.0, 5.0], np.random.default_rng(0), samples_per_member=8)
+    np.testing.assert_allclose(sampled.mean, centre.mean, rtol=1e-12, atol=1e-9)
+    assert (sampled.var >= centre.var).all()
     assert (out.epistemic_var[..., 0] > 0).all() and (out.aleatoric_var[..., 0] > 0).all()
     sigma_z = np.sqrt(out.total_var[..., 2]).mean(0)
     assert sigma_z[0] < sigma_z[1] < sigma_z[2]
+
+
+def test_aleatoric_part_of_a_random_walk_is_k_sigma_squared_and_the_mean_is_exact() -> None:
+    # Straight flight at psi = 0, 8 ft per 0.1 s step forward with sigma 0.5 ft per step
+    # (independent draws): after k steps x = x0 + 8 k + a sum of k draws, so the spread about
+    # the mean path is 0.25 k ft^2 along x and nothing else; both members are the same, so the
+    # epistemic part is 0; the point forecast is the noise-free path exactly (the mean of the
+    # sampled paths would miss it by ~sqrt(0.25 k / (M S)) ft).
+    model = constant_increment_model(8.0, 0.0, 0.0, sigma_fwd=0.5)
+    hist = _history_at(1000.0, -500.0, -200.0, 0.0)
+    horizons = [0.5, 1.0, 3.0]
+    k = np.array([5, 10, 30])
+    out = model.forecast(hist, horizons, seed=3, samples_per_member=2000)
+    np.testing.assert_allclose(out.mean[0, :, 0], 1000.0 + 8.0 * k, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.epistemic_var[0, :, 0], 0.0, atol=1e-18)
+    # M S = 4000 draws: the sample variance is within 3 x sqrt(2 / 4000) = 6.7 % of 0.25 k
+    np.testing.assert_allclose(out.aleatoric_var[0, :, 0], 0.25 * k, rtol=0.067)
+    assert out.aleatoric_var[0, :, 1].max() < 1e-6
+    one = model.rollout(hist, horizons, np.random.default_rng(4), samples_per_member=2000)
+    np.testing.assert_allclose(one.mean[0, :, 0], 1000.0 + 8.0 * k, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(one.var[0, :, 0], 0.25 * k, rtol=0.067)
 
 
 def test_single_history_gives_horizon_by_state() -> None:

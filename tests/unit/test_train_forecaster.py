@@ -124,3 +124,28 @@ def test_noise_injection_sigma_order_and_config_checks() -> None:
         ForecasterTrainConfig(unroll=0)
     with pytest.raises(ValueError, match="lr"):
         ForecasterTrainConfig(lr=0.0)
+
+
+def test_cosine_schedule_anneals_the_learning_rate_to_zero_and_constant_keeps_it() -> None:
+    train, val = segments(2, seconds=3.0, seed=8), segments(1, seconds=3.0, seed=9)
+    lr, epochs = 2e-3, 3
+    n_batches = math.ceil(len(build_sequences(train, FeatureConfig(), SMALL["unroll"], 0.2))
+                          / SMALL["batch_size"])
+    # patience above epochs: every epoch runs, so the schedule's whole course is seen
+    common = {**SMALL, "lr": lr, "epochs": epochs, "patience": epochs + 1}
+    _, cos = train_forecaster(train, val, ForecasterTrainConfig(lr_schedule="cosine", **common))
+    _, const = train_forecaster(train, val, ForecasterTrainConfig(**common))
+    lrs = [r["lr"] for r in cos["history"]]
+    # CosineAnnealingLR over epochs x batches, stepped per batch: after epoch e
+    # lr * (1 + cos(pi * e / epochs)) / 2, 0 after the last.
+    expected = [lr * (1 + math.cos(math.pi * e * n_batches / (epochs * n_batches))) / 2
+                for e in range(1, epochs + 1)]
+    np.testing.assert_allclose(lrs, expected, atol=1e-12)
+    assert lrs[-1] == pytest.approx(0.0, abs=1e-12) and lrs[0] < lr
+    assert [r["lr"] for r in const["history"]] == [lr] * epochs
+
+
+def test_lr_schedule_must_be_a_known_option() -> None:
+    assert ForecasterTrainConfig(lr_schedule="cosine").lr_schedule.value == "cosine"
+    with pytest.raises(ValueError, match="lr_schedule = 'linear': allowed constant, cosine"):
+        ForecasterTrainConfig(lr_schedule="linear")

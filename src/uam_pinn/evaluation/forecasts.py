@@ -10,8 +10,11 @@ kinematic baselines and the IMM the whole history window, the paper's one-step m
 Learned rollouts carry both parts of the uncertainty: every path is advanced by its member's
 mean plus a draw from that member's predicted (aleatoric) variance at every step, one path per
 ensemble member (``n_paths`` sample paths for a single probabilistic model, one path for a
-deterministic one). The forecast is the mean over paths and its variance the variance over
-paths (epistemic spread and sampled aleatoric noise together).
+deterministic one). For the paper's one-step models the forecast is the mean over paths and its
+variance the variance over paths (epistemic spread and sampled aleatoric noise together). The
+multi-step forecasters forecast the mean of their members' mean paths (no draws), with the
+variance of those paths (epistemic) plus the spread of one sampled path per member about its
+member's mean path (aleatoric; ``models.forecaster.ForecastResult``).
 
 Deterministic kinematic baselines get a Gaussian spread per horizon and axis fitted on the
 validation split; the IMM's noise densities are tuned on the validation split; nothing is
@@ -281,7 +284,8 @@ def fit_on_validation(val: OriginSet, settings: ForecastSettings
 def forecaster_forecast(name: str, model: Forecaster, origins: OriginSet, cfg: ProtocolConfig,
                         rng: np.random.Generator) -> Forecast:
     """A multi-step forecaster's own rollout from the last ``history_s`` of each origin's
-    measured history (and its flight plan, for a plan model), one sampled path per member."""
+    measured history (and its flight plan, for a plan model): the mean of the members' mean
+    paths, the aleatoric part from one sampled path per member."""
     hist = origins.history[:, -model.feature.n_samples:]
     plan = origins.plan if model.uses_plan else None
     if model.uses_plan and plan is None:
@@ -312,7 +316,7 @@ def forecast_split(origins: OriginSet, models: dict[str, Predictor],
                    ) -> tuple[SplitForecasts, dict[str, Forecast]]:
     """Every forecaster on one split's origins, scored against the truth: the baselines, the
     one-step ``models`` rolled out, and the multi-step ``forecasters`` (their own rollout from
-    the last ``history_s`` of each origin's measured history, one sampled path per member);
+    the last ``history_s`` of each origin's measured history: ``forecaster_forecast``);
     with ``scales``, also each forecaster recalibrated (``<name>_recal``: the same means, the
     validation-fitted variance factors)."""
     p = settings.protocol

@@ -28,8 +28,10 @@ about 1e-10 ft rather than float32's 1e-3 ft. The frame algebra below is written
 arrays and torch tensors: training runs it in torch (with gradients), rollouts in numpy (a
 quarter of torch's per-call cost on these small arrays), the network in torch either way.
 
-Rollouts: one path per member; each step adds the member's mean increment plus (optionally) a
-draw from its predicted variance, appends the new state to the buffer and drops the oldest.
+Rollouts: per member a mean path (each step adds the member's mean increment) and, for the
+aleatoric part, sampled paths (each step adds a draw from its predicted variance as well); each
+step appends the new state to the buffer and drops the oldest. The point forecast is the mean
+of the members' mean paths (``ForecastResult``).
 Horizons that are not whole steps are rounded up and interpolated linearly between the two
 neighbouring steps (step 0 is the measured state at the origin).
 """
@@ -360,7 +362,8 @@ class StateForecast:
     """Full-state forecast of N origins at H horizons (physical units).
 
     Attributes:
-        mean, var: (N, H, 12) mean and variance over the sample paths.
+        mean, var: (N, H, 12) the mean of the members' mean paths and the total variance
+            (epistemic + aleatoric, see ``ForecastResult``).
         horizons_s: (H,) seconds after the origin.
     """
 
@@ -377,12 +380,15 @@ class StateForecast:
 class ForecastResult:
     """``Forecaster.forecast``: each (N, H, 12), or (H, 12) for a (T, 12) history.
 
-    Each member runs S sampled paths (aleatoric draws at every step). By the law of total
-    variance over all M x S paths: ``aleatoric_var`` = mean over members of the variance within
-    a member's S paths, ``epistemic_var`` = variance over members of their S-path means,
-    ``total_var`` = their sum = the variance over all paths, ``mean`` = the mean of all paths
-    (population variances). With finite S the epistemic part carries about aleatoric / S of
-    sampling noise and the aleatoric part is low by a factor (S - 1) / S.
+    Each member runs its *mean path* (its mean increment at every step, no draws) and S
+    sampled paths (a draw from its predicted variance added at every step), in one batch.
+    ``mean`` = the mean over members of their mean paths; ``epistemic_var`` = the variance over
+    members of their mean paths; ``aleatoric_var`` = the mean over members and draws of the
+    squared distance of a sampled path from its member's mean path; ``total_var`` = their sum
+    (population variances). The point forecast is not the mean of the sampled paths: that
+    carries the draws' sampling noise (about aleatoric / (M S)) and their drift through the
+    nonlinear step, and on the validation split it was 25 % further from the truth at 5 s
+    than the mean paths (docs/design.md, "The forecaster").
     """
 
     mean: np.ndarray
@@ -493,10 +499,13 @@ class Forecaster:
         return compose(buffer[..., -1, :], mean)
 
     def _paths(self, history: np.ndarray, horizons_s: np.ndarray, rng: np.random.Generator | None,
-               samples_per_member: int, plan: np.ndarray | None = None) -> np.ndarray:
-        """Sample paths (P, N, H, 12), P = members x samples_per_member; ``rng`` None: mean
-        increments only (one deterministic path per member); ``plan`` (N, P, 7) at 200 Hz from
-        the origin (plan models)."""
+               samples_per_member: int, plan: np.ndarray | None = None,
+               centre: bool = False) -> np.ndarray:
+        """Sample paths (P, N, H, 12), P = members x R, member-major; ``rng`` None: mean
+        increments only (R = 1, one deterministic path per member); else R =
+        ``samples_per_member`` sampled paths per member, and with ``centre`` one more, first
+        (R = 1 + samples_per_member): the member's mean path, run in the same batch with
+        zero draws. ``plan`` (N, P, 7) at 200 Hz from the origin (plan models)."""
         steps = horizons_s / self.feature.step_s
         n_steps = int(np.ceil(steps.max() - 1e-9))
         lo = np.clip(np.floor(steps + 1e-9).astype(int), 0, n_steps)
@@ -504,7 +513,7 @@ class Forecaster:
         frac = (steps - lo)[:, None]
         keep = sorted(set(lo.tolist()) | set(hi.tolist()))  # only these steps are stored
         where = {k: i for i, k in enumerate(keep)}
-        reps = samples_per_member if rng is not None else 1
+        reps = samples_per_member + int(centre) if rng is not None else 1
         m = self.n_members
         out = []
         for start in range(0, history.shape[0], ORIGIN_CHUNK):
@@ -519,6 +528,8 @@ class Forecaster:
             kept = [buf[..., -1, :]] if 0 in where else []
             for k in range(1, n_steps + 1):
                 noise = None if rng is None else rng.standard_normal((m, reps * n, N_STATES))
+                if noise is not None and centre:
+                    noise[:, :n] = 0.0  # rep 0 of each member: its mean path
                 step_pts = None if pts is None else np.broadcast_to(
                     pts[None, :, k - 1], (m, *pts[:, k - 1].shape))
                 nxt = self._step64(buf, noise, step_pts)
@@ -530,22 +541,42 @@ class Forecaster:
             out.append(traj[:, :, li] * (1.0 - frac) + traj[:, :, hi_] * frac)
         return np.concatenate(out, axis=1)
 
+    def _moments(self, hist: np.ndarray, hz: np.ndarray, rng: np.random.Generator | None,
+                 samples_per_member: int, plan: np.ndarray | None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mean, epistemic, aleatoric) (N, H, 12) over the members' mean paths and their
+        sampled paths (``rng`` None: no draws, aleatoric 0); see ``ForecastResult``."""
+        m = self.n_members
+        if rng is None:
+            centre = self._paths(hist, hz, None, 1, plan)
+            return centre.mean(0), centre.var(0), np.zeros_like(centre[0])
+        paths = self._paths(hist, hz, rng, samples_per_member, plan, centre=True)
+        paths = paths.reshape(m, 1 + samples_per_member, *paths.shape[1:])
+        centre, draws = paths[:, 0], paths[:, 1:]
+        ale = ((draws - centre[:, None]) ** 2).mean(axis=(0, 1))
+        return centre.mean(0), centre.var(0), ale
+
     def rollout(self, history: np.ndarray, horizons_s: Sequence[float],
                 rng: np.random.Generator | None = None, sample_aleatoric: bool = True,
                 samples_per_member: int = 1, flight_plan: np.ndarray | None = None
                 ) -> StateForecast:
-        """Forecast (N, H, 12) from measured histories (N, T, 12) at 200 Hz: mean and variance
-        over one path per member (x ``samples_per_member`` with aleatoric draws; ``rng`` None
-        with ``sample_aleatoric`` means ``default_rng(0)``). ``.forecast`` is the protocol's
-        ``Forecast``. ``flight_plan``: see ``forecast``."""
+        """Forecast (N, H, 12) from measured histories (N, T, 12) at 200 Hz: the mean of the
+        members' mean paths, and the variance of ``ForecastResult`` (epistemic + aleatoric,
+        the aleatoric part from ``samples_per_member`` sampled paths per member; without
+        ``sample_aleatoric`` the epistemic part alone; ``rng`` None with ``sample_aleatoric``
+        means ``default_rng(0)``). ``.forecast`` is the protocol's ``Forecast``.
+        ``flight_plan``: see ``forecast``."""
         hist, _ = _check_history(history)
         hz = _check_horizons(horizons_s)
         plan = self._check_plan(flight_plan, hist.shape[0], False)
+        if not (isinstance(samples_per_member, int) and samples_per_member >= 1):
+            raise ForecastInputError(f"samples_per_member = {samples_per_member!r}: must be an "
+                                     "integer >= 1")
         if sample_aleatoric and rng is None:
             rng = np.random.default_rng(0)
-        paths = self._paths(hist, hz, rng if sample_aleatoric else None, samples_per_member,
-                            plan)
-        return StateForecast(paths.mean(0), paths.var(0), hz)
+        mean, epi, ale = self._moments(hist, hz, rng if sample_aleatoric else None,
+                                       samples_per_member, plan)
+        return StateForecast(mean, epi + ale, hz)
 
     def forecast(self, history: np.ndarray, horizons_s: Sequence[float], flight_plan=None, *,
                  seed: int = 0, samples_per_member: int = 4) -> ForecastResult:
@@ -560,19 +591,16 @@ class Forecaster:
         hist, single = _check_history(history)
         hz = _check_horizons(horizons_s)
         plan = self._check_plan(flight_plan, hist.shape[0], single)
-        if not (isinstance(samples_per_member, int) and samples_per_member >= 2):
+        if not (isinstance(samples_per_member, int) and samples_per_member >= 1):
             raise ForecastInputError(f"samples_per_member = {samples_per_member!r}: must be an "
-                                     "integer >= 2 (the aleatoric part is the spread within "
-                                     "a member's paths)")
-        paths = self._paths(hist, hz, np.random.default_rng(seed), samples_per_member, plan)
-        paths = paths.reshape(self.n_members, samples_per_member, *paths.shape[1:])
-        member_mean = paths.mean(1)
-        ale, epi = paths.var(1).mean(0), member_mean.var(0)
-        out = [member_mean.mean(0), epi, ale, epi + ale]
+                                     "integer >= 1 (the aleatoric part is the spread of a "
+                                     "member's sampled paths around its mean path)")
+        mean, epi, ale = self._moments(hist, hz, np.random.default_rng(seed), samples_per_member,
+                                       plan)
+        out = [mean, epi, ale, epi + ale]
         if single:
             out = [a[0] for a in out]
         return ForecastResult(*out, horizons_s=hz)
-
 
     def _check_plan(self, flight_plan, n: int, single: bool) -> np.ndarray | None:
         """(N, P, 7) float64 of a plan model's flight plan, or None (one-line errors)."""

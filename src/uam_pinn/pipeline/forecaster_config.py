@@ -22,7 +22,7 @@ def forecaster_config(params: Params, *, plan: bool = False) -> ForecasterTrainC
                            rate_rps=f.noise.rate_rps, angle_rad=f.noise.angle_rad)
     return ForecasterTrainConfig(
         feature=feature, members=f.members, hidden=tuple(f.hidden), activation=f.activation,
-        epochs=f.epochs, lr=f.lr, batch_size=f.batch_size, unroll=f.unroll,
+        epochs=f.epochs, lr=f.lr, lr_schedule=f.lr_schedule, batch_size=f.batch_size, unroll=f.unroll,
         step_decay=f.step_decay, beta=f.beta, origins_stride_s=f.origins_stride_s,
         noise_injection=f.noise.enabled, noise=noise, patience=f.patience,
         max_val_sequences=f.max_val_sequences, seed=params.base.seed, threads=f.threads)

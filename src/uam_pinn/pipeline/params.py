@@ -29,7 +29,7 @@ from uam_pinn.models.options import (
     Target,
 )
 from uam_pinn.pipeline.executors import Executor
-from uam_pinn.training.options import Device, ResidualScale
+from uam_pinn.training.options import Device, LrSchedule, ResidualScale
 
 
 class ParamsError(UserError, ValueError):
@@ -387,6 +387,7 @@ class ForecasterParams(_Section):
     activation: choices(Activation) = "relu"
     epochs: Annotated[int, Field(ge=1, le=10_000)] = 8
     lr: Annotated[float, Field(gt=0.0, le=1.0)] = 0.001
+    lr_schedule: choices(LrSchedule) = "constant"
     batch_size: Annotated[int, Field(ge=1, le=1_000_000)] = 512
     unroll: Annotated[int, Field(ge=1, le=200)] = 5
     step_decay: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0

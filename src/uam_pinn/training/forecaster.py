@@ -41,6 +41,7 @@ from uam_pinn.models.forecaster import (
     prior_increment,
     step_inputs,
 )
+from uam_pinn.training.options import LrSchedule
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,6 +72,8 @@ class ForecasterTrainConfig:
     unroll: int = 5
     step_decay: float = 1.0
     beta: float = 0.0
+    #: ``constant`` or ``cosine`` (``training.options.LrSchedule``).
+    lr_schedule: LrSchedule = LrSchedule.constant
     origins_stride_s: float = 0.2
     noise_injection: bool = True
     noise: NoiseInjection = field(default_factory=NoiseInjection)
@@ -85,6 +88,11 @@ class ForecasterTrainConfig:
                 raise ValueError(f"ForecasterTrainConfig.{name} = {getattr(self, name)!r}: must be >= 1")
         if not self.lr > 0 or not self.origins_stride_s > 0:
             raise ValueError("ForecasterTrainConfig: lr and origins_stride_s must be positive")
+        try:
+            object.__setattr__(self, "lr_schedule", LrSchedule(self.lr_schedule))
+        except ValueError:
+            raise ValueError(f"ForecasterTrainConfig.lr_schedule = {self.lr_schedule!r}: allowed "
+                             f"{', '.join(x.value for x in LrSchedule)}") from None
 
 
 @dataclass(frozen=True)
@@ -299,9 +307,13 @@ def training_sequences(train: pd.DataFrame, val: pd.DataFrame, config: Forecaste
 def fit_head(head, tr: Sequences, va: Sequences, config: ForecasterTrainConfig, loss: LossFn,
              val_loss: LossFn, on_epoch: Callable[[dict], None] | None = None) -> dict:
     """Adam on ``loss`` over ``tr`` (sensor-scale noise on the input buffers when
-    ``config.noise_injection``), early stopping on ``val_loss`` over ``va``; loads the best
-    epoch's weights into ``head``. Returns the training info (``train_forecaster``)."""
+    ``config.noise_injection``; the learning rate by ``config.lr_schedule``, stepped per
+    batch), early stopping on ``val_loss`` over ``va``; loads the best epoch's weights into
+    ``head``. Returns the training info (``train_forecaster``)."""
     opt = torch.optim.Adam(head.parameters(), lr=config.lr)
+    n_batches_per_epoch = math.ceil(len(tr) / config.batch_size)
+    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs * n_batches_per_epoch)
+             if config.lr_schedule is LrSchedule.cosine else None)
     gen = torch.Generator().manual_seed(config.seed)
     sigma = torch.from_numpy(config.noise.sigma()).float()
     history: list[dict] = []
@@ -321,6 +333,8 @@ def fit_head(head, tr: Sequences, va: Sequences, config: ForecasterTrainConfig, 
             opt.zero_grad(set_to_none=True)
             terms["nll"].backward()
             opt.step()
+            if sched is not None:
+                sched.step()
             run += float(terms["nll"].detach()) / config.members
             n_batches += 1
         dt = time.perf_counter() - t0
@@ -329,7 +343,8 @@ def fit_head(head, tr: Sequences, va: Sequences, config: ForecasterTrainConfig, 
         head.eval()
         val_terms = evaluate_loss(head, None, va, config, val_loss)
         row = {"epoch": epoch, "train_nll": run / max(n_batches, 1),
-               **{f"val_{k}": v for k, v in val_terms.items()}, "epoch_s": dt}
+               **{f"val_{k}": v for k, v in val_terms.items()},
+               "lr": opt.param_groups[0]["lr"], "epoch_s": dt}
         history.append(row)
         if on_epoch is not None:
             on_epoch(row)

@@ -18,3 +18,12 @@ class Device(str, Enum):
     auto = "auto"
     cpu = "cpu"
     cuda = "cuda"
+
+
+class LrSchedule(str, Enum):
+    """How the forecaster's learning rate moves over training (params ``forecaster.lr_schedule``):
+    ``constant`` keeps ``lr``; ``cosine`` anneals it from ``lr`` to 0 over ``epochs`` (per batch,
+    ``torch.optim.lr_scheduler.CosineAnnealingLR``), so early stopping may end it sooner."""
+
+    constant = "constant"
+    cosine = "cosine"
