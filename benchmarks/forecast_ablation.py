@@ -84,7 +84,8 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
     f = base.feature
     return [
         ("forecaster", "our defaults (own frame, 1 s history, 0.1 s step, kinematic prior, "
-         "5-step unroll, noise injection)", base, seeds),
+         "5-step unroll, noise injection, cosine learning rate; the point forecast is the "
+         "mean of the members' mean paths)", base, seeds),
         ("- kinematic prior", "the network predicts the whole increment, not its residual "
          "over the current velocity's step",
          dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
