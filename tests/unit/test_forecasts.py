@@ -211,3 +211,32 @@ def test_origin_set_plan_windows_start_at_the_origin_and_hold_the_end() -> None:
     sub = o.take(np.array([1, 3]))
     np.testing.assert_array_equal(sub.plan, o.plan[[1, 3]])
     assert plain.take(np.array([0])).plan is None
+
+
+def test_forecaster_rolls_each_origin_only_to_its_longest_valid_horizon() -> None:
+    """Origins near a segment's end roll only as far as their longest valid horizon: the
+    same mean paths as a rollout of every origin to the last horizon where valid, NaN where
+    not, in fewer learned steps (counted on the real model's step)."""
+    from test_forecaster import random_forecaster
+
+    model = random_forecaster(seed=2)
+    o = fcs.origin_set(_frame(n_seg=2), CFG)
+    hist = o.history[:, -model.feature.n_samples:]
+    ok = np.isfinite(o.truth[..., 0])
+    assert (~ok).any() and ok.all(axis=1).any()  # both kinds of origin are there
+    full = model.rollout(hist, CFG.horizons_s, sample_aleatoric=False)
+    calls = []
+    step = model._step64
+    model._step64 = lambda *a: calls.append(a[0].shape[1]) or step(*a)
+    fc = fcs.forecaster_forecast("f", model, o, CFG, np.random.default_rng(3))
+    np.testing.assert_allclose(fc.pos_mean[ok], full.mean[..., 0:3][ok], rtol=0, atol=1e-9)
+    assert np.isnan(fc.pos_mean[~ok]).all() and np.isnan(fc.pos_var[~ok]).all()
+    assert np.isfinite(fc.pos_var[ok]).all() and (fc.pos_var[ok] > 0).all()
+    # one rollout per longest valid horizon (0.5, 1 and 3 s here) of 5, 10 and 30 learned
+    # steps, each step over that group's origins only (two paths per member and origin: its
+    # mean path and one sampled path); rolling every origin to 3 s would take 30 steps of all
+    longest = np.where(ok, np.asarray(CFG.horizons_s)[None], 0.0).max(axis=1)
+    groups = sorted(set(longest.tolist()))
+    assert groups == [0.5, 1.0, 3.0]
+    want = [2 * int((longest == h).sum()) for h in groups for _ in range(round(h / 0.1))]
+    assert calls == want

@@ -285,13 +285,30 @@ def forecaster_forecast(name: str, model: Forecaster, origins: OriginSet, cfg: P
                         rng: np.random.Generator) -> Forecast:
     """A multi-step forecaster's own rollout from the last ``history_s`` of each origin's
     measured history (and its flight plan, for a plan model): the mean of the members' mean
-    paths, the aleatoric part from one sampled path per member."""
+    paths, the aleatoric part from one sampled path per member.
+
+    Like ``model_forecast``, each origin rolls only as far as its longest valid horizon: the
+    origins are grouped by that horizon (in ascending order, one rollout each, drawing from
+    ``rng`` in turn) and every horizon not valid for an origin is NaN, as its truth is."""
     hist = origins.history[:, -model.feature.n_samples:]
     plan = origins.plan if model.uses_plan else None
     if model.uses_plan and plan is None:
         raise ValueError(f"forecaster {name!r} takes the flight plan; build the origins "
                          "with plan_samples (plan_samples_needed)")
-    return model.rollout(hist, cfg.horizons_s, rng=rng, flight_plan=plan).forecast
+    hz = np.asarray(cfg.horizons_s, dtype=np.float64)
+    ok = np.isfinite(origins.truth[..., 0])
+    longest = np.where(ok, hz[None, :], -np.inf).max(axis=1)  # -inf: no valid horizon
+    mean = np.full((len(origins), len(hz), 12), np.nan)
+    var = np.full_like(mean, np.nan)
+    for h_max in np.unique(longest[np.isfinite(longest)]):
+        rows = np.flatnonzero(longest == h_max)
+        cols = np.flatnonzero(hz <= h_max)
+        part = model.rollout(hist[rows], hz[cols], rng=rng,
+                             flight_plan=None if plan is None else plan[rows])
+        mean[np.ix_(rows, cols)] = part.mean
+        var[np.ix_(rows, cols)] = part.var
+    mean[~ok], var[~ok] = np.nan, np.nan
+    return forecast_from_states(mean, var)
 
 
 def fit_recalibration(val: OriginSet, forecasters: dict[str, Forecaster],
