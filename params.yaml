@@ -110,6 +110,8 @@ evaluate:
 forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1 s step, multi-step NLL on the truth
   history_s: 1.0            # measured history it sees, subsampled every history_step_s
   history_step_s: 0.1
+  history_fit_s: 0.2        # each buffered state: the least-squares line through the last 0.2 s of
+                            # samples before it (0 = the raw sample; docs/design.md "The forecaster")
   step_s: 0.1               # learned step (must equal history_step_s)
   members: 10
   hidden: [128, 128]

@@ -395,6 +395,13 @@ CROSS_FIELD = [
                  "simulate.ood.mean_speed_kt", 30.0, id="reversed-ood-wind"),
     pytest.param(nested("simulate.ood.gust_amplitude_fps", [20.0, 10.0]),
                  "simulate.ood.gust_amplitude_fps", 20.0, id="reversed-ood-gusts"),
+    # the forecasters read forecaster.history_s + history_fit_s of each origin's history
+    pytest.param(nested("forecaster.history_fit_s", 0.2, nested("forecast.history_s", 1.1)),
+                 "forecast.history_s", 1.1, id="forecast-history-shorter-than-the-fit"),
+    pytest.param(nested("forecaster.history_s", 1.8, nested("forecaster.history_fit_s", 0.4)),
+                 "forecast.history_s", 2.0, id="forecaster-window-longer-than-forecast"),
+    pytest.param(nested("forecaster.history_fit_s", 0.2, nested("encounters.history_s", 1.0)),
+                 "encounters.history_s", 1.0, id="encounter-history-shorter-than-the-fit"),
 ]
 
 
@@ -415,8 +422,11 @@ def test_cross_field_boundaries_that_are_valid() -> None:
     ok = parse_params(_merge(
         nested("simulate.run_duration_s", 21.0), nested("simulate.segment_duration_s", 20.0),
         nested("simulate.ood.mean_speed_kt", [15.5, 30.0]),
-        nested("simulate.ood.gust_amplitude_fps", [10.0, 20.0])))
+        nested("simulate.ood.gust_amplitude_fps", [10.0, 20.0]),
+        nested("forecaster.history_fit_s", 0.2), nested("forecast.history_s", 1.2),
+        nested("encounters.history_s", 1.2)))
     assert ok.simulate.segment_duration_s == 20.0
+    assert ok.forecast.history_s == 1.2
     assert ok.simulate.ood.mean_speed_kt == [15.5, 30.0]
 
 

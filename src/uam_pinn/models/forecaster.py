@@ -4,7 +4,11 @@ rollouts per ensemble member.
 Frames and units: states in the project's order (``data.schema.STATES``), NED ft, body ft/s,
 rad/s, rad (psi unwrapped). A *history* is measured states at 200 Hz, oldest first; the
 forecaster keeps a *buffer* of ``FeatureConfig.n_buffer`` states spaced ``history_step_s``
-apart, the last one the current state.
+apart, the last one the current state. With ``FeatureConfig.history_fit_s`` > 0 each buffered
+state is not the raw sample but the value at its time of a least-squares straight line through
+the measured samples of the ``history_fit_s`` before it (``causal_fit``: causal, unbiased for a
+constant rate of change, the sensor noise cut to about sqrt(4 / n) of itself for n samples), so
+the buffer holds estimates of the true state, as the rollout's predicted states are.
 
 Features (``buffer_features``), per buffered sample k, relative to the latest sample L:
 position R(-psi_L) (p_k - p_L) (horizontal rotation; z relative too), sin/cos(psi_k - psi_L),
@@ -102,6 +106,9 @@ class FeatureConfig:
     #: Plan models: the prior is instead the plan's own motion over the step (the aircraft
     #: moves as its plan does); needs 0 and ``step_s`` among ``plan_lookahead_s``.
     plan_prior: bool = False
+    #: Seconds of 200 Hz samples a least-squares line through which gives each buffered state
+    #: (``causal_fit``); 0: the raw samples.
+    history_fit_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan_lookahead_s", tuple(self.plan_lookahead_s))
@@ -118,6 +125,11 @@ class FeatureConfig:
                     and (value == 0 or _whole(value, self.dt_s))):
                 raise ValueError(f"FeatureConfig.plan_lookahead_s[{i}] = {value!r}: must be a "
                                  f"non-negative whole number of dt_s ({self.dt_s:g} s)")
+        fit = self.history_fit_s
+        if not (isinstance(fit, (int, float)) and not isinstance(fit, bool) and math.isfinite(fit)
+                and fit >= 0 and (fit == 0 or _whole(fit, self.dt_s) and fit >= self.dt_s)):
+            raise ValueError(f"FeatureConfig.history_fit_s = {fit!r}: must be 0 or a whole "
+                             f"number of dt_s ({self.dt_s:g} s), at least one")
         for name in ("history_s", "history_step_s", "step_s", "dt_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -143,9 +155,14 @@ class FeatureConfig:
         return round(self.history_s / self.history_step_s) + 1
 
     @property
+    def fit_samples(self) -> int:
+        """Samples of the line fit behind each buffered state (1: the raw sample)."""
+        return round(self.history_fit_s / self.dt_s) + 1 if self.history_fit_s > 0 else 1
+
+    @property
     def n_samples(self) -> int:
         """Samples at ``dt_s`` a history must hold at least."""
-        return (self.n_buffer - 1) * self.stride + 1
+        return (self.n_buffer - 1) * self.stride + self.fit_samples
 
     @property
     def uses_plan(self) -> bool:
@@ -297,16 +314,51 @@ def compose(base: Array, inc: Array) -> Array:
     return _cat([base[..., :2] + dxy, base[..., 2:] + inc[..., 2:]])
 
 
+def fit_weights(n: int) -> np.ndarray:
+    """(n,) weights, oldest sample first, of the value at the newest of n equally spaced
+    samples of the least-squares straight line through them (n = 1: [1]). They sum to 1 and
+    reproduce any straight line exactly; white noise of std s comes out with std
+    s sqrt(sum w^2) = s sqrt(2 (2n - 1) / (n (n + 1)))."""
+    if n == 1:
+        return np.ones(1)
+    t = np.arange(n, dtype=np.float64) - (n - 1)  # sample times, newest at 0
+    return 1.0 / n - (t.mean() * (t - t.mean())) / ((t - t.mean()) ** 2).sum()
+
+
+def causal_fit(history: np.ndarray, n: int) -> np.ndarray:
+    """(..., T - n + 1, 12): at each sample from the n-th on, the value there of the
+    least-squares line through it and the n - 1 samples before (``fit_weights``) of a history
+    (..., T, 12), along axis -2 (training's whole segments; ``subsample`` fits only the
+    buffered samples)."""
+    if n == 1:
+        return history
+    w = fit_weights(n)
+    m = history.shape[-2] - n + 1
+    out = w[0] * history[..., 0:m, :]
+    for j in range(1, n):
+        out = out + w[j] * history[..., j:j + m, :]
+    return out
+
+
 def subsample(history: np.ndarray | torch.Tensor, config: FeatureConfig):
     """The buffer (..., K, 12) of a 200 Hz history (..., T, 12): its last sample and every
-    ``stride``-th before it, oldest first."""
+    ``stride``-th before it, oldest first; with ``config.history_fit_s`` each one the line
+    fit of ``causal_fit`` ending there."""
     n_t = history.shape[-2]
     if n_t < config.n_samples:
         raise ForecastInputError(f"history holds {n_t} samples; the forecaster needs at least "
                                  f"{config.n_samples} ({config.history_s:g} s at "
-                                 f"{config.dt_s:g} s)")
+                                 f"{config.dt_s:g} s"
+                                 + (f", plus {config.history_fit_s:g} s for its line fit)"
+                                    if config.history_fit_s > 0 else ")"))
     idx = n_t - 1 - config.stride * np.arange(config.n_buffer - 1, -1, -1)
-    return history[..., idx, :]
+    n = config.fit_samples
+    if n == 1:
+        return history[..., idx, :]
+    if isinstance(history, torch.Tensor):
+        return torch.from_numpy(subsample(history.numpy(), config))
+    windows = history[..., idx[:, None] - (n - 1) + np.arange(n)[None, :], :]  # (..., K, n, 12)
+    return np.einsum("...knj,n->...kj", windows, fit_weights(n))
 
 
 def features(history: np.ndarray, config: FeatureConfig = FeatureConfig()) -> np.ndarray:

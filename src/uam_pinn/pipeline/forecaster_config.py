@@ -17,7 +17,8 @@ def forecaster_config(params: Params, *, plan: bool = False) -> ForecasterTrainC
                             step_s=f.step_s, dt_s=params.base.dt_s,
                             plan_lookahead_s=tuple(params.forecaster_plan.lookahead_s)
                             if plan else (), kinematic_prior=f.kinematic_prior,
-                            plan_prior=plan and params.forecaster_plan.plan_prior)
+                            plan_prior=plan and params.forecaster_plan.plan_prior,
+                            history_fit_s=f.history_fit_s)
     noise = NoiseInjection(position_ft=f.noise.position_ft, velocity_fps=f.noise.velocity_fps,
                            rate_rps=f.noise.rate_rps, angle_rad=f.noise.angle_rad)
     return ForecasterTrainConfig(

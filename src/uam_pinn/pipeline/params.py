@@ -381,6 +381,9 @@ class ForecasterParams(_Section):
 
     history_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
     history_step_s: Annotated[float, Field(gt=0.0, le=2.0)] = 0.1
+    #: Each buffered state: the least-squares line through the samples of the last
+    #: ``history_fit_s`` before it (0: the raw sample); ``models.forecaster.causal_fit``.
+    history_fit_s: Annotated[float, Field(ge=0.0, le=2.0)] = 0.0
     step_s: Annotated[float, Field(gt=0.0, le=2.0)] = 0.1
     members: Annotated[int, Field(ge=1, le=200)] = 10
     hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1, max_length=8)] = [128, 128]
@@ -529,6 +532,15 @@ class Params(_Section):
                              "model.horizon_steps x base.dt_s) and a segment "
                              f"({self.simulate.segment_duration_s:g} s = "
                              "simulate.segment_duration_s)")
+        # the forecasters read the last history_s + history_fit_s of each origin's history
+        needs = self.forecaster.history_s + self.forecaster.history_fit_s
+        for name in ("forecast", "encounters"):
+            have = getattr(self, name).history_s
+            if have < needs - 1e-9:
+                raise FieldError(f"{name}.history_s", have,
+                                 f"must be at least forecaster.history_s + "
+                                 f"forecaster.history_fit_s ({needs:g} s), the history the "
+                                 "forecasters read")
         return self
 
 

@@ -2,10 +2,13 @@
 true-state targets, per-step Gaussian NLL, Adam, early stopping on a validation split.
 
 A training *sequence* is one origin of one segment: the buffer of measured states ending at the
-origin (``FeatureConfig.n_buffer`` states ``history_step_s`` apart) and the true states at the
+origin (``FeatureConfig.n_buffer`` states ``history_step_s`` apart; with
+``FeatureConfig.history_fit_s`` each the line fit ending there, as at inference:
+``models.forecaster.subsample``) and the true states at the
 next ``unroll`` steps (and, for the plan model, the flight-plan points each step sees: the plan
 ``plan_lookahead_s`` after the step's start, held at the segment's last sample beyond its end,
-as at inference). Origins are every ``origins_stride_s`` once the history window exists.
+as at inference). Origins are every ``origins_stride_s`` once the history window (and the line
+fit before it) exists.
 Sequences are stored in the origin's own frame (translated to the latest measured position,
 rotated by its -psi): the features and the loss are invariant to that, and it keeps float32
 exact enough at any distance from the NED origin.
@@ -36,6 +39,7 @@ from uam_pinn.models.forecaster import (
     Forecaster,
     NetworkConfig,
     build_head,
+    causal_fit,
     compose,
     local_increment,
     prior_increment,
@@ -170,13 +174,15 @@ def build_sequences(frame: pd.DataFrame, feature: FeatureConfig, unroll: int,
     # plan point l of step k (0-based) of an origin: origin + k * stride + offset_l
     plan_at = stride * np.arange(unroll)[:, None] + feature.plan_offsets[None, :]
     bufs, truths, plans, forces = [], [], [], []
+    n_fit = feature.fit_samples
     for _, seg in frame.sort_values(["segment_id", "t"]).groupby("segment_id", sort=True):
-        meas = seg[list(STATES)].to_numpy(np.float64)
+        # with the line fit, row i of ``fitted`` is sample i + n_fit - 1's fit (causal_fit)
+        fitted = causal_fit(seg[list(STATES)].to_numpy(np.float64), n_fit)
         true = seg[list(TRUE_STATES)].to_numpy(np.float64)
-        origins = np.arange(lag[0], len(seg) - ahead[-1], origin_step)
+        origins = np.arange(lag[0] + n_fit - 1, len(seg) - ahead[-1], origin_step)
         if origins.size == 0:
             continue
-        raw_buf = meas[origins[:, None] - lag]
+        raw_buf = fitted[origins[:, None] - lag - (n_fit - 1)]
         b, t = _to_origin_frame(raw_buf, true[origins[:, None] + ahead])
         bufs.append(b)
         truths.append(t)
