@@ -37,7 +37,8 @@ aleatoric part, sampled paths (each step adds a draw from its predicted variance
 step appends the new state to the buffer and drops the oldest. The point forecast is the mean
 of the members' mean paths (``ForecastResult``).
 Horizons that are not whole steps are rounded up and interpolated linearly between the two
-neighbouring steps (step 0 is the measured state at the origin).
+neighbouring steps (step 0 is the buffer's latest state: the measured state at the origin, or
+its line fit with ``history_fit_s``).
 """
 
 from __future__ import annotations
