@@ -83,9 +83,9 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
     ``train_model`` according to their name."""
     f = base.feature
     return [
-        ("forecaster", "our defaults (own frame, 1 s history, 0.1 s step, kinematic prior, "
-         "5-step unroll, noise injection, cosine learning rate; the point forecast is the "
-         "mean of the members' mean paths)", base, seeds),
+        ("forecaster", "our defaults (own frame, 1 s history of line-fitted states, 0.1 s "
+         "step, kinematic prior, 5-step unroll, noise injection, cosine learning rate; the "
+         "point forecast is the mean of the members' mean paths)", base, seeds),
         ("- kinematic prior", "the network predicts the whole increment, not its residual "
          "over the current velocity's step",
          dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
@@ -96,6 +96,10 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
         ("- history", f"history {f.history_step_s:g} s (the current state and one before) "
          f"instead of {f.history_s:g} s",
          dataclasses.replace(base, feature=dataclasses.replace(f, history_s=f.history_step_s)), 1),
+        *([("- line fit", "each buffered state the raw measured sample, not the value of the "
+            f"least-squares line through the {f.history_fit_s:g} s of samples before it",
+            dataclasses.replace(base, feature=dataclasses.replace(f, history_fit_s=0.0)), 1)]
+          if f.history_fit_s > 0 else []),
         ("+ flight plan", "the plan at " + ", ".join(f"{x:g}" for x in plan.feature.plan_lookahead_s)
          + " s after each step; prior: the plan's own motion over the step", plan, seeds),
         ("+ flight plan, kinematic prior", "the plan as an input, but the kinematic prior "

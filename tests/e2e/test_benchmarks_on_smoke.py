@@ -32,7 +32,7 @@ def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_pat
     summary = json.loads((tmp_path / "extra_forecast_ablation.json").read_text())
     rows = {r["name"]: r for r in summary["rows"]}
     assert list(rows)[0] == "paper PINN"
-    assert {"forecaster", "- noise injection", "- multi-step", "- history",
+    assert {"forecaster", "- noise injection", "- multi-step", "- history", "- line fit",
             "+ flight plan"} <= set(rows)
     assert len(rows["forecaster"]["per_seed"]) == 2 and len(rows["+ flight plan"]["per_seed"]) == 2
     assert len(rows["- multi-step"]["per_seed"]) == 1
