@@ -36,7 +36,7 @@ from uam_pinn.io import OutputError
 from uam_pinn.physics.constants import KT_TO_FPS
 from uam_pinn.physics.eom import state_derivative
 from uam_pinn.sim.config import DatasetConfig
-from uam_pinn.sim.reference import plan_run
+from uam_pinn.sim.reference import RunPlan, plan_run
 from uam_pinn.sim.sensors import measure
 from uam_pinn.sim.simulate import (
     LOGGED,
@@ -104,27 +104,49 @@ def run_specs(params: DatasetConfig, seed: int, stream: int) -> list[RunSpec]:
             for i in range(n)]
 
 
+def run_gusts(rng: np.random.Generator, params: DatasetConfig, stream: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The discrete 1-cosine gusts of one run of ``stream``: ``turbulence.draw_gusts`` with the
+    stream's amplitude range, peak speeds mapped from U[0, hi] onto U[lo, hi] (ft/s), directions
+    kept. Returns (start (k,) s, duration (k,) s, amplitude (k, 3) NED ft/s)."""
+    wind = params.wind
+    amp_lo, amp_hi = (wind.gust_amplitude_fps if stream == TRAIN_STREAM
+                      else params.ood.gust_amplitude_fps)
+    t0, dur, amp = draw_gusts(rng, wind.gusts_max, params.run_duration_s, max(amp_hi, 1e-9),
+                              tuple(wind.gust_duration_s))
+    norm = np.linalg.norm(amp, axis=1, keepdims=True)
+    amp = np.where(norm > 0, amp / np.maximum(norm, 1e-12) * (amp_lo + norm / max(amp_hi, 1e-9)
+                                                              * (amp_hi - amp_lo)), 0.0)
+    return t0, dur, amp
+
+
 def _environment(rng: np.random.Generator, spec: RunSpec, params: DatasetConfig,
                  n_steps: int) -> RunEnvironment:
     wind = params.wind
     if spec.stream == TRAIN_STREAM:
         speed_kt = rng.uniform(*wind.mean_speed_kt)
         w20 = TURBULENCE_W20_KT[spec.turbulence] * KT_TO_FPS
-        amp_lo, amp_hi = wind.gust_amplitude_fps
     else:
         speed_kt = rng.uniform(*params.ood.mean_speed_kt)
         w20 = TURBULENCE_W20_KT["severe"] * params.ood.turbulence_scale * KT_TO_FPS
-        amp_lo, amp_hi = params.ood.gust_amplitude_fps
     wind_ned = mean_wind_ned(np.array([speed_kt * KT_TO_FPS]), np.array([rng.uniform(-np.pi, np.pi)]))[0]
-    t0, dur, amp = draw_gusts(rng, wind.gusts_max, params.run_duration_s, max(amp_hi, 1e-9),
-                              tuple(wind.gust_duration_s))
-    # Map peak speeds from U[0, hi] onto U[lo, hi], keeping directions.
-    norm = np.linalg.norm(amp, axis=1, keepdims=True)
-    amp = np.where(norm > 0, amp / np.maximum(norm, 1e-12) * (amp_lo + norm / max(amp_hi, 1e-9)
-                                                              * (amp_hi - amp_lo)), 0.0)
+    t0, dur, amp = run_gusts(rng, params, spec.stream)
     init = rng.standard_normal(STATE_DIM)
     noise = rng.standard_normal((n_steps + 1, 3)).astype(np.float32)
     return RunEnvironment(w20, wind_ned, t0, dur, amp, noise, init)
+
+
+def run_inputs(spec: RunSpec, params: DatasetConfig, seed: int, dt: float
+               ) -> tuple[RunPlan, RunEnvironment]:
+    """The reference plan and disturbances of one run, drawn from its own generator
+    (seed, stream, index): exactly what the data set simulated for it."""
+    n_steps = int(round(params.run_duration_s / dt))
+    t = np.arange(n_steps + 1) * dt
+    rng = np.random.default_rng([seed, spec.stream, spec.index])
+    env = _environment(rng, spec, params, n_steps)
+    plan = plan_run(rng, spec.regime, spec.reference, t, params.segment_duration_s, env.wind_ned,
+                    takeoff_landing_fraction=params.takeoff_landing_fraction)
+    return plan, env
 
 
 def _simulate(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
@@ -132,14 +154,10 @@ def _simulate(specs: list[RunSpec], params: DatasetConfig, seed: int, dt: float,
     """Draw every run's plan and disturbances from its own generators and integrate the chunk."""
     n_steps = int(round(params.run_duration_s / dt))
     window = int(round(params.segment_duration_s / dt)) + 1
-    t = np.arange(n_steps + 1) * dt
     plans, envs = [], []
     for spec in specs:
-        rng = np.random.default_rng([seed, spec.stream, spec.index])
-        env = _environment(rng, spec, params, n_steps)
-        plans.append(plan_run(rng, spec.regime, spec.reference, t, params.segment_duration_s,
-                              env.wind_ned,
-                              takeoff_landing_fraction=params.takeoff_landing_fraction))
+        plan, env = run_inputs(spec, params, seed, dt)
+        plans.append(plan)
         envs.append(env)
     vehicle = LiftCruiseVehicle()
     inputs = prepare_chunk(vehicle, plans, envs, dt)
