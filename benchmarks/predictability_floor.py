@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import git_commit, machine, md5  # noqa: E402
 
 from uam_pinn import io
+from uam_pinn.evaluation import bootstrap
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.models import kalman, kinematic
 from uam_pinn.models.forecaster import load_forecaster
@@ -64,7 +65,7 @@ def _fmt(v: float | None) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--params", type=Path, default=ROOT / "params.yaml")
-    ap.add_argument("--per-cell", type=int, default=5,
+    ap.add_argument("--per-cell", type=int, default=10,
                     help="test segments per regime x turbulence level")
     ap.add_argument("--twins", type=int, default=4, help="turbulence twins per origin (K)")
     ap.add_argument("--cuts-s", default="2,4", help="origins, s into each 20 s window")
@@ -153,7 +154,13 @@ def main(argv: list[str] | None = None) -> int:
             t: {k: _median(v[turb == t])[h5] for k, v in errors.items()}
             for t in ("none", "light", "moderate", "severe") if (turb == t).any()},
     }
-    floor = result["median_error_ft"]["oracle (knows plan, vehicle, past turbulence)"]
+    floor_name = "oracle (knows plan, vehicle, past turbulence)"
+    ratios = {k: [bootstrap.paired_ratio_interval(v[:, h], errors[floor_name][:, h],
+                                                  origins.segment_ids, n_boot=settings.n_boot,
+                                                  seed=seed) for h in range(len(hs))]
+              for k, v in errors.items() if k != floor_name}
+    result["ratio_to_floor"] = {k: [[iv.estimate, iv.lo, iv.hi] for iv in v]
+                                for k, v in ratios.items()}
     lines = [
         "# Predictability floor of the test origins (`benchmarks/predictability_floor.py`)", "",
         f"{result['provenance']['machine']}; commit {result['provenance']['commit']}; "
@@ -171,12 +178,13 @@ def main(argv: list[str] | None = None) -> int:
         "|---|" + "---|" * len(hs)]
     for k, v in result["median_error_ft"].items():
         lines.append(f"| {k} | " + " | ".join(_fmt(x) for x in v) + " |")
-    lines += ["", "Ratio to the floor:", "",
+    lines += ["", "Ratio of the median error to the floor's [95 % paired bootstrap interval over "
+              "segments]:", "",
               "| forecast | " + " | ".join(f"{h:g} s" for h in hs) + " |",
               "|---|" + "---|" * len(hs)]
-    for k, v in list(result["median_error_ft"].items())[1:]:
+    for k, v in ratios.items():
         lines.append(f"| {k} | " + " | ".join(
-            "-" if a is None or not b else f"{a / b:.2g}" for a, b in zip(v, floor)) + " |")
+            f"{iv.estimate:.3g} [{iv.lo:.3g}, {iv.hi:.3g}]" for iv in v) + " |")
     lines += ["", "Median error at 5 s by regime (ft):", "",
               "| regime | " + " | ".join(result["median_error_ft"]) + " |",
               "|---|" + "---|" * len(errors)]
