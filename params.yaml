@@ -107,8 +107,10 @@ evaluate:
   rollout_horizons_s: [0.1, 1.0, 5.0, 10.0, 20.0]
   coverage_levels: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99]
 
-forecaster:                 # our forecaster: own-frame 1 s history, learned 0.1 s step, multi-step NLL on the truth
-  history_s: 1.0            # measured history it sees, subsampled every history_step_s
+forecaster:                 # our forecaster: own-frame 1.8 s history, learned 0.1 s step, multi-step NLL on the truth
+  history_s: 1.8            # measured history it sees, subsampled every history_step_s (1.0 s until
+                            # 2026-12-24; 1.8 s chosen on validation, docs/design.md; with the fit
+                            # below it needs forecast.history_s and encounters.history_s >= 2.0)
   history_step_s: 0.1
   history_fit_s: 0.2        # each buffered state: the least-squares line through the last 0.2 s of
                             # samples before it (0 = the raw sample; docs/design.md "The forecaster")
