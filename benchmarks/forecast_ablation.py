@@ -83,9 +83,10 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
     ``train_model`` according to their name."""
     f = base.feature
     return [
-        ("forecaster", "our defaults (own frame, 1 s history of line-fitted states, 0.1 s "
-         "step, kinematic prior, 5-step unroll, noise injection, cosine learning rate; the "
-         "point forecast is the mean of the members' mean paths)", base, seeds),
+        ("forecaster", f"our defaults (own frame, {f.history_s:g} s history of line-fitted "
+         f"states, {f.step_s:g} s step, kinematic prior, {base.unroll}-step unroll, noise "
+         f"injection, {base.lr_schedule.value} learning rate; the point forecast is the mean of "
+         "the members' mean paths)", base, seeds),
         ("- kinematic prior", "the network predicts the whole increment, not its residual "
          "over the current velocity's step",
          dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
@@ -107,7 +108,8 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
          dataclasses.replace(plan, feature=dataclasses.replace(plan.feature, plan_prior=False,
                                                                kinematic_prior=True)), 1),
         (GREYBOX, "a network predicts the body forces and moments, physics.eom integrates them "
-         "(4 RK4 sub-steps per 0.1 s step); pretrained on the recorded forces, then fine-tuned "
+         f"({GreyBoxConfig().substeps} RK4 sub-steps per {f.step_s:g} s step); pretrained on the "
+         "recorded forces, then fine-tuned "
          "end to end; no kinematic prior (the equations of motion are the whole mean step)",
          dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
         (LAMBDA, f"the forecaster's loss plus lambda = {LAM:g} x the EoM residual along its "
