@@ -4,7 +4,8 @@
     python benchmarks/bench_forecast.py [--model models/forecaster [models/forecaster_plan]]
                                         [--tiny] [--out FILE]
 
-One forecast = one measured history (the model's window: 1 s, 201 samples at 200 Hz, from
+One forecast = one measured history (the model's window, ``feature.n_samples`` at 200 Hz: 401
+samples for the default 1.8 s history and its 0.2 s line fit; from
 data/processed/test.parquet, an origin every 2 s of the first test segments, cycled) at the
 protocol's 6 horizons (params.yaml ``forecast.horizons_s``), every member and sampled path
 (``Forecaster.forecast`` defaults); a plan model also gets the flight plan (``ref_*``) of the
@@ -256,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{TARGET_LOCAL_MS:g} ms) | {local['p50']:.2f} / {local['p99']:.2f} / "
                 f"{local['max']:.2f} ms |",
                 f"| {name}: work per forecast | history of {model.feature.n_samples} samples "
-                f"({model.feature.history_s:g} s), then {steps} sequential learned steps of "
+                f"({model.feature.history_s:g} s history + {model.feature.history_fit_s:g} s "
+                f"line fit), then {steps} sequential learned steps of "
                 f"{model.feature.step_s:g} s to {max(hz):g} s, each over {model.n_members} "
                 f"members x (1 mean path + {SAMPLES_PER_MEMBER} samples) = {paths} paths "
                 f"(p50 / steps = {1e3 * local['p50'] / steps:.0f} us) |",
