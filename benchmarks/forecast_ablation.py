@@ -83,10 +83,11 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
     ``train_model`` according to their name."""
     f = base.feature
     return [
-        ("forecaster", f"our defaults (own frame, {f.history_s:g} s history of line-fitted "
-         f"states, {f.step_s:g} s step, kinematic prior, {base.unroll}-step unroll, noise "
-         f"injection, {base.lr_schedule.value} learning rate; the point forecast is the mean of "
-         "the members' mean paths)", base, seeds),
+        ("forecaster", f"our defaults (own frame, {f.history_s:g} s history of "
+         f"{'line-fitted' if f.history_fit_s > 0 else 'raw'} states, {f.step_s:g} s step, "
+         f"{'' if f.kinematic_prior else 'no '}kinematic prior, {base.unroll}-step unroll, "
+         f"{'' if base.noise_injection else 'no '}noise injection, {base.lr_schedule.value} "
+         "learning rate; the point forecast is the mean of the members' mean paths)", base, seeds),
         ("- kinematic prior", "the network predicts the whole increment, not its residual "
          "over the current velocity's step",
          dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
