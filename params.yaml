@@ -129,8 +129,8 @@ forecaster:                 # our forecaster: own-frame 1.8 s history, learned 0
                             # per model; cut to fit the two forecasters into the 30-minute repro)
   patience: 3
   max_val_sequences: 20000
-  noise:                    # injected into the measured inputs during training (sensor scale)
-    enabled: true
+  noise:                    # sensor-scale noise on the training inputs (sigmas shared with the plan model)
+    enabled: false          # off for the forecaster since 2026-12-24 (validation: docs/design.md)
     position_ft: 0.1
     velocity_fps: 0.05
     rate_rps: 0.002
@@ -143,6 +143,8 @@ forecaster_plan:            # the plan model (stage train_forecaster_plan): the 
   lookahead_s: [0.0, 0.1, 0.5, 1.0, 2.0]   # plan points each learned step sees, after its start
   plan_prior: true          # learn the residual over the plan's own motion in each step (needs 0
                             # and forecaster.step_s among lookahead_s)
+  noise_injection: true     # forecaster.noise's sigmas on the plan model's training inputs (kept:
+                            # without it the plan model loses at 15 s on validation, docs/design.md)
 
 forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
   origin_step_s: 2.0        # a forecast origin every 2 s of each test / OOD segment (0.5 s: the two

@@ -91,8 +91,10 @@ def variants(base: ForecasterTrainConfig, plan: ForecasterTrainConfig, seeds: in
         ("- kinematic prior", "the network predicts the whole increment, not its residual "
          "over the current velocity's step",
          dataclasses.replace(base, feature=dataclasses.replace(f, kinematic_prior=False)), 1),
-        ("- noise injection", "no sensor-scale noise on the training inputs",
-         dataclasses.replace(base, noise_injection=False), 1),
+        (("- noise injection", "no sensor-scale noise on the training inputs")
+         if base.noise_injection else
+         ("+ noise injection", "sensor-scale noise (forecaster.noise's sigmas) on the training inputs"))
+        + (dataclasses.replace(base, noise_injection=not base.noise_injection), 1),
         ("- multi-step", "single-step training (unroll 1) on the measured state",
          dataclasses.replace(base, unroll=1), 1),
         ("- history", f"history {f.history_step_s:g} s (the current state and one before) "

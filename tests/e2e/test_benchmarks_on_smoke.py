@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from pipeline import _ok
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
@@ -32,8 +33,10 @@ def test_forecast_ablation_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_pat
     summary = json.loads((tmp_path / "extra_forecast_ablation.json").read_text())
     rows = {r["name"]: r for r in summary["rows"]}
     assert list(rows)[0] == "paper PINN"
-    assert {"forecaster", "- noise injection", "- multi-step", "- history", "- line fit",
-            "+ flight plan"} <= set(rows)
+    assert {"forecaster", "- multi-step", "- history", "- line fit", "+ flight plan"} <= set(rows)
+    # the noise-injection row toggles the forecaster's own setting
+    injected = yaml.safe_load((root / "params.yaml").read_text())["forecaster"]["noise"]["enabled"]
+    assert ("- noise injection" in rows) == injected and ("+ noise injection" in rows) != injected
     assert len(rows["forecaster"]["per_seed"]) == 2 and len(rows["+ flight plan"]["per_seed"]) == 2
     assert len(rows["- multi-step"]["per_seed"]) == 1
     # the physics rows are trained: the grey-box with its force R2 on the test split

@@ -564,3 +564,24 @@ def test_any_normalised_fractions_parse(section: tuple[str, tuple[str, ...]],
 def test_unknown_model_name_in_a_name_list_raises() -> None:
     assert_names(error_of(nested("conflict.models", ["pinn", "no_such_model"])),
                  "conflict.models", "no_such_model")
+
+
+@pytest.mark.parametrize("forecaster_on, plan_on", [(False, True), (True, False), (True, True)])
+def test_noise_injection_is_set_per_model_with_shared_sigmas(forecaster_on: bool, plan_on: bool) -> None:
+    """``forecaster.noise.enabled`` switches the forecaster's noise injection and
+    ``forecaster_plan.noise_injection`` the plan model's; both use forecaster.noise's sigmas."""
+    from uam_pinn.pipeline.forecaster_config import forecaster_config
+
+    p = parse_params({"forecaster": {"noise": {"enabled": forecaster_on, "position_ft": 0.3}},
+                      "forecaster_plan": {"noise_injection": plan_on}})
+    own, plan = forecaster_config(p), forecaster_config(p, plan=True)
+    assert (own.noise_injection, plan.noise_injection) == (forecaster_on, plan_on)
+    assert own.noise == plan.noise and own.noise.position_ft == 0.3
+    assert own.feature.plan_lookahead_s == () and plan.feature.plan_lookahead_s
+
+
+def test_committed_params_switch_noise_injection_off_for_the_forecaster_only(repo_root: Path) -> None:
+    """The validation choice of docs/design.md: the forecaster trains without noise injection,
+    the plan model with it."""
+    p = parse_params(yaml.safe_load((repo_root / "params.yaml").read_text()))
+    assert p.forecaster.noise.enabled is False and p.forecaster_plan.noise_injection is True

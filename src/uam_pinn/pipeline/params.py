@@ -365,7 +365,8 @@ class ForecastParams(_Section):
 
 
 class ForecasterNoiseParams(_Section):
-    """Sensor-scale Gaussian noise injected into the forecaster's training inputs (sigma)."""
+    """Sensor-scale Gaussian noise injected into the training inputs (sigma): ``enabled`` for
+    the forecaster, ``forecaster_plan.noise_injection`` for the plan model (same sigmas)."""
 
     enabled: bool = True
     position_ft: NonNegFloat = 0.1
@@ -422,6 +423,9 @@ class ForecasterPlanParams(_Section):
                            Field(min_length=1, max_length=16)] = [0.0, 0.1, 0.5, 1.0, 2.0]
     #: The prior is the plan's motion over each step (needs 0 and forecaster.step_s above).
     plan_prior: bool = True
+    #: Noise at ``forecaster.noise``'s sigmas on the plan model's training inputs: its own
+    #: switch, as validation chose it apart from the forecaster's (docs/design.md).
+    noise_injection: bool = True
 
 
 class SeparationParams(_Section):
