@@ -430,6 +430,20 @@ def test_cross_field_boundaries_that_are_valid() -> None:
     assert ok.simulate.ood.mean_speed_kt == [15.5, 30.0]
 
 
+@pytest.mark.parametrize(("run", "seg", "dt"), [(4.004, 3.004, 0.001), (8.898, 7898 * 0.001, 0.001)])
+def test_a_window_of_exactly_run_minus_one_second_passes_despite_binary_rounding(
+        run: float, seg: float, dt: float) -> None:
+    # 4.004 - 1.0 is 3.0039999999999996 in binary, below the literal 3.004; 7898 steps of
+    # 0.001 s are 7.898000000000001, above 8.898 - 1.0 (found by the hypothesis test below).
+    assert run - 1.0 < seg  # the case the check must tolerate
+    ok = parse_params(_merge(nested("base.dt_s", dt), nested("simulate.run_duration_s", run),
+                             nested("simulate.segment_duration_s", seg)))
+    assert ok.simulate.segment_duration_s == seg
+    bad = error_of(_merge(nested("base.dt_s", dt), nested("simulate.run_duration_s", run),
+                          nested("simulate.segment_duration_s", round(seg + dt, 9))))
+    assert_names(bad, "simulate.segment_duration_s", round(seg + dt, 9))
+
+
 def _merge(*raws: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
 

@@ -201,7 +201,9 @@ class SimulateParams(_Section):
 
     @model_validator(mode="after")
     def _consistent(self) -> "SimulateParams":
-        if self.segment_duration_s > self.run_duration_s - 1.0:
+        # 1e-9 s of slack: run - 1.0 is rounded in binary (4.004 - 1.0 = 3.0039999999999996),
+        # and a window of exactly run - 1 s must pass.
+        if self.segment_duration_s > self.run_duration_s - 1.0 + 1e-9:
             raise FieldError("segment_duration_s", self.segment_duration_s,
                              f"must be at most run_duration_s - 1 ({self.run_duration_s - 1.0:g}) "
                              "so a window fits in a run")
