@@ -133,8 +133,11 @@ SMOKE_MODULES = frozenset({"test_smoke.py"})
 SMOKE_GROUP = "e2e-smoke"
 #: Work units scheduled first, in this order: the smoke group on one worker (it builds the smoke
 #: pipeline, which the units that need it wait for), and meanwhile on the other worker the
-#: longest unit that needs no smoke pipeline; then the units that read the smoke pipeline.
-WORK_ORDER = (SMOKE_GROUP, "tests/e2e/test_benchmarks.py", "tests/e2e/test_reliability.py",
+#: longest units that need no smoke pipeline (together about as long as the smoke build: 109 +
+#: 96 s against 208 s in the CI run of 2026-12-25, where the second worker had waited 99 s for
+#: the smoke pipeline); then the units that read the smoke pipeline.
+WORK_ORDER = (SMOKE_GROUP, "tests/e2e/test_benchmarks.py", "tests/e2e/test_serving_env.py",
+              "tests/e2e/test_reliability.py",
               "tests/e2e/test_fresh_clone.py", "tests/e2e/test_ray.py",
               "tests/e2e/test_benchmarks_on_smoke.py")
 #: Then by tier: the other e2e files, integration, unit.
