@@ -1,11 +1,9 @@
 """Reproducibility and fault tolerance of the REAL pipeline (issue 8), on the smoke params:
 
-- SIGKILL of stages at a random moment (a seeded random subset of 6 stages per run; all with
-  UAM_KILL_STAGES=all) never leaves an output that looks complete but is not, never lets a
-  downstream stage run, and the rerun ends with the clean pipeline's outputs (every stage of
-  that independent copy ran to completion, the killed ones again after their kill, so this is
-  also the check that a second run of every stage gives the smoke run's bytes, up to named
-  timing values);
+- SIGKILL of every stage at a random moment never leaves an output that looks complete but is
+  not, never lets a downstream stage run, and the rerun ends with the clean pipeline's outputs
+  (every stage of that copy ran again to completion after its kill, so this is also the check
+  that a second run of every stage gives the smoke run's bytes, up to named timing values);
 - changing one param makes DVC rerun exactly the stages that depend on it;
 - the README's sharing commands (dvc push to a remote, clone, dvc pull).
 
@@ -121,26 +119,6 @@ def clean_copy(kill_copy) -> dict[str, Any]:
 
 #: Environment variable that replays a kill sequence (the seed is printed by every run).
 SEED_ENV = "UAM_KILL_SEED"
-#: Environment variable: how many stages one run kills (a number, or ``all``); default
-#: ``KILL_COUNT``, drawn from the seed.
-COUNT_ENV = "UAM_KILL_STAGES"
-#: Stages killed per run by default: a seeded random subset, so that the suite stays within its
-#: CI budget (each kill costs a restart and a full rerun of the killed stage: 16 kills took
-#: 370 s of the 23-min CI run of 2026-12-25). Every run draws another subset (the seed is
-#: printed); ``UAM_KILL_STAGES=all`` kills every stage once, as before.
-KILL_COUNT = 6
-
-
-def _kill_targets(stages: list[str], rng: random.Random) -> list[str]:
-    """The stages this run kills, in pipeline order: ``UAM_KILL_STAGES`` of them (``all``:
-    every stage), drawn with the kill sequence's own random generator."""
-    raw = os.environ.get(COUNT_ENV, str(KILL_COUNT)).strip().lower()
-    if raw == "all":
-        return list(stages)
-    if not raw.isdigit() or int(raw) < 1:
-        raise ValueError(f"{COUNT_ENV}={raw!r}: allowed: a whole number >= 1 or 'all'")
-    chosen = set(rng.sample(stages, min(int(raw), len(stages))))
-    return [s for s in stages if s in chosen]
 
 
 def _valid(path: Path) -> str | None:
@@ -318,13 +296,14 @@ def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[s
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(900)  # kills + final runs took 409 s on the 2-core VM (stop 31)
-def test_sigkill_of_stages_at_a_random_moment_leaves_nothing_half_written(
+@pytest.mark.timeout(900)  # kills + final runs took 409 s on the 2-core VM (stop 31), 370 s in CI
+# (2026-12-25); killing 6 of the 16 stages instead took 324 s: the kills cost ~5 s each, the
+# copy's own pipeline run the rest, so every stage stays killed
+def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
         kill_copy, smoke) -> None:
-    """In one clean copy, ``dvc repro`` is SIGKILLed (whole process group) once while each of
-    a random subset of the stages of dvc.yaml runs (``KILL_COUNT`` of them; UAM_KILL_STAGES=all
-    kills every stage), at a random moment (seeded; the seed, the stages and the kill moments
-    are printed, replay with UAM_KILL_SEED=<seed>), and restarted each time. After every kill: no process
+    """In one clean copy, ``dvc repro`` is SIGKILLed (whole process group) once while each stage
+    of dvc.yaml runs, at a random moment (seeded; the seed and the kill moments are printed,
+    replay with UAM_KILL_SEED=<seed>), and restarted each time. After every kill: no process
     of the group survives; dvc.lock parses and every stage it records has exactly those
     outputs on disk; every existing file of the killed stage's outputs (other than hidden temp
     files of the atomic writers) is a valid, complete file, equal to the clean run's (up to
@@ -357,8 +336,6 @@ def test_sigkill_of_stages_at_a_random_moment_leaves_nothing_half_written(
     root, env = kill_copy
     dvc_yaml = yaml.safe_load((root / "dvc.yaml").read_text())
     stages = list(dvc_yaml["stages"])
-    targets = _kill_targets(stages, rng)
-    print(f"seed {seed}: kills {len(targets)} of {len(stages)} stages: {targets}")
     # Expected seconds from the stage process's start: its MLflow run in the smoke pipeline plus
     # half a second of interpreter start-up and imports.
     budget = {s: snap["stage_seconds"].get(s, 1.0) + 0.5 for s in stages}
@@ -374,8 +351,8 @@ def test_sigkill_of_stages_at_a_random_moment_leaves_nothing_half_written(
     unrecorded: list[str] = []  # kills after a stage's end, before DVC recorded it
     t0 = time.monotonic()
 
-    for attempt in range(3 * len(targets)):
-        todo = set(targets) - set(killed)
+    for attempt in range(3 * len(stages)):
+        todo = set(stages) - set(killed)
         if not todo:
             break
         lock_before = _lock_stages(root)
@@ -486,7 +463,7 @@ def test_sigkill_of_stages_at_a_random_moment_leaves_nothing_half_written(
                 assert lock_after.get(s) == lock_before.get(s), f"{where}: dvc.lock of {s} changed"
                 now = {rel: md5_file(p) for rel, p in _declared_files(root, dvc_yaml, s).items()}
                 assert now == before[s], f"{where}: outputs of downstream stage {s} changed"
-    assert set(killed) == set(targets), f"seed {seed}: never killed {set(targets) - set(killed)}"
+    assert set(killed) == set(stages), f"seed {seed}: never killed {set(stages) - set(killed)}"
     kill_s = time.monotonic() - t0
 
     final = _run(["dvc", "repro"], root, env)
