@@ -296,9 +296,9 @@ def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[s
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(900)  # kills + final runs took 409 s on the 2-core VM (stop 31), 370 s in CI
-# (2026-12-25); killing 6 of the 16 stages instead took 324 s: the kills cost ~5 s each, the
-# copy's own pipeline run the rest, so every stage stays killed
+@pytest.mark.timeout(900)  # kills + final runs took 409 s on the 2-core VM (stop 31), 370 and 426 s
+# in two CI runs (2026-12-25); killing 6 of the 16 stages took 324 s: ~5-10 s a kill, the copy's
+# own pipeline run is the rest, so every stage stays killed
 def test_sigkill_of_every_stage_at_a_random_moment_leaves_nothing_half_written(
         kill_copy, smoke) -> None:
     """In one clean copy, ``dvc repro`` is SIGKILLed (whole process group) once while each stage
