@@ -259,6 +259,10 @@ def _group_alive(pgid: int) -> list[str]:
     return alive
 
 
+#: Seconds between two looks at the process tree of the DVC run being killed.
+POLL_S = 0.1
+
+
 def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[str],
                  targets: set[str], rng: random.Random, budget_s: dict[str, float],
                  log: Path) -> dict[str, Any]:
@@ -289,7 +293,12 @@ def _kill_during(root: Path, env: dict[str, str], cmd: list[str], stages: list[s
             proc.wait(timeout=30)
             return {"target": target, "killed": at, "after_s": time.monotonic() - started,
                     "planned_s": deadline - started, "seen": seen, "pgid": proc.pid}
-        time.sleep(0.02)
+        # Each look at the process tree reads all of /proc (~4 ms on the 2-core VM; every 20 ms
+        # it took a sixth of a core from the stages): 0.1 s is enough to see every stage (each
+        # lives seconds: its imports alone) and to start its kill clock within 0.1 s; the kill
+        # itself waits for its moment exactly.
+        wait = POLL_S if deadline is None else min(POLL_S, max(0.0, deadline - time.monotonic()))
+        time.sleep(wait)
     os.killpg(proc.pid, signal.SIGKILL)
     raise AssertionError(f"{' '.join(cmd)}: no stage of {sorted(targets)} within 400 s "
                          f"(seen {seen})\n{log.read_text()[-4000:]}")

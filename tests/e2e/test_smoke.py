@@ -20,7 +20,7 @@ import yaml
 
 # The copy-and-repro machinery and the session-scoped ``smoke`` fixture (with its snapshot) live
 # in pipeline.py, shared with test_reliability.py; the fixture reaches this module via conftest.py.
-from pipeline import _entries, _ok, _run, _runs, dvc_status, wait_until_up
+from pipeline import GIT, _entries, _ok, _run, _runs, dvc_status, wait_until_up
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(580)]
 
@@ -211,9 +211,13 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
     """The documented Table 1 command queues its configurations as DVC experiments (each up to
     the evaluate stage), runs them with 2 queue workers into the one SQLite MLflow DB (each run
     tagged with its experiment name), and writes table1.{md,csv,json} and Fig. 8a/8b from the
-    experiments' results."""
+    experiments' results. The smoke results are committed first, as the repository keeps them
+    (dvc.lock, params.yaml and the report files in git, data and models in the DVC cache): the
+    experiments then reuse the data stages' outputs instead of simulating again."""
     _ok(smoke["repro"])
     root, env = smoke["root"], smoke["env"]
+    _ok(_run(GIT + ["add", "-A"], root, env))
+    _ok(_run(GIT + ["commit", "-q", "-m", "results of the smoke pipeline"], root, env))
     before = {r["id"] for r in _runs(root / "mlflow.db")}
     scale = json.dumps({"train.epochs": 2, "ensemble.members": 2, "train.n_segments": 4,
                         "model.hidden": [16, 16]})
@@ -246,6 +250,7 @@ def test_table1_queue_runs_in_parallel_and_collects(smoke: dict[str, Any]) -> No
     ran = {r["tags"].get("dvc_stage") for r in new} - {None}
     assert {"train_pinn", "train_physics_free", "evaluate"} <= ran, ran
     assert not ran & {"forecast", "conflict", "register", "report", "sync_tracking"}, ran
+    assert not ran & {"simulate", "preprocess"}, ran  # their outputs came from the DVC cache
     bad = _run(["python", "-m", "uam_pinn.reporting.table1", "run", "--configs", "t1-nope"],
                root, env)
     assert bad.returncode == 2 and "allowed: t1-initial" in bad.stderr, bad.stderr

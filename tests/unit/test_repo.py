@@ -55,9 +55,13 @@ def test_readme_has_exactly_two_setup_commands() -> None:
     assert len(cmds) == 2, cmds
     assert sum(c.endswith("&& dvc repro") for c in cmds) == 1, cmds
     assert sum(c.endswith("&& pytest") for c in cmds) == 1, cmds
-    for c in cmds:  # a fresh machine: the pinned lock, then the package without deps
-        assert "pip install -q -r requirements.lock" in c, c
-        assert "pip install -q --no-deps -e ." in c, c
+    pins = _lock()
+    for c in cmds:  # a fresh machine: uv and torch by pip, the pinned lock by uv, the package
+        m = re.search(r"&& pip install -q uv==(\S+) torch==(\S+) && ", c)
+        assert m, c  # pip: uv, and torch from pip's own configuration (the local CPU build)
+        assert m.groups() == (pins["uv"], pins["torch"]), (m.groups(), "requirements.lock")
+        assert "&& uv pip install -q --compile-bytecode -r requirements.lock && " in c, c
+        assert "&& uv pip install -q --no-deps -e . && " in c, c
 
 
 def test_ci_runs_the_readme_test_command_verbatim() -> None:
