@@ -47,6 +47,16 @@ def git_commit(dirty: bool = False) -> str:
         return "unknown"
 
 
+def provenance(data_dir: Path, splits, t0: float) -> dict:
+    """Where an analysis table's numbers come from: the commit (``-dirty`` for uncommitted
+    changes), this machine, the date, the first 12 hex digits of each split's parquet md5 and
+    the seconds since ``t0`` (``time.perf_counter``)."""
+    return {"commit": git_commit(dirty=True), "machine": machine(),
+            "when": time.strftime("%Y-%m-%d"),
+            "data_md5": {s: md5(Path(data_dir) / f"{s}.parquet")[:12] for s in splits},
+            "seconds": time.perf_counter() - t0}
+
+
 def measure(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> tuple[float, float]:
     """Run ``cmd``; return (wall s, peak summed RSS of it and its children in GiB).
 

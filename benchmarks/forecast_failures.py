@@ -31,7 +31,7 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import git_commit, machine, md5  # noqa: E402
+from common import provenance  # noqa: E402
 
 from uam_pinn import io
 from uam_pinn.evaluation import forecasts as fcs
@@ -211,11 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"horizons_s": list(settings.protocol.horizons_s),
               "splits": {s: split_result(s, args.data_dir, models, settings, envelope)
                          for s in splits}}
-    result["provenance"] = {"commit": git_commit(dirty=True), "machine": machine(),
-                            "when": time.strftime("%Y-%m-%d"),
-                            "data_md5": {s: md5(args.data_dir / f"{s}.parquet")[:12]
-                                         for s in splits},
-                            "seconds": time.perf_counter() - t0}
+    result["provenance"] = provenance(args.data_dir, splits, t0)
     io.write_json(args.out_dir / "extra_forecast_failures.json", result)
     io.write_text(args.out_dir / "extra_forecast_failures.md", markdown(result))
     print(f"wrote {args.out_dir / 'extra_forecast_failures.md'} "

@@ -43,7 +43,7 @@ import pyarrow.parquet as pq
 from scipy.stats import binom
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import git_commit, machine, md5  # noqa: E402
+from common import provenance  # noqa: E402
 
 from uam_pinn import io
 from uam_pinn.evaluation import forecasts as fcs
@@ -270,11 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         result["models"][name] = model_result(
             i, name, models[name], origins, cv_err, envelope, settings,
             _committed(args.forecast_json, name, p.horizons_s))
-    result["provenance"] = {"commit": git_commit(dirty=True), "machine": machine(),
-                            "when": time.strftime("%Y-%m-%d"),
-                            "data_md5": {s: md5(args.data_dir / f"{s}.parquet")[:12]
-                                         for s in ("val", "test")},
-                            "seconds": time.perf_counter() - t0}
+    result["provenance"] = provenance(args.data_dir, ("val", "test"), t0)
     io.write_json(args.out_dir / "extra_recalibration_spread.json", result)
     io.write_text(args.out_dir / "extra_recalibration_spread.md", markdown(result))
     print(f"wrote {args.out_dir / 'extra_recalibration_spread.md'} "
