@@ -129,8 +129,10 @@ def _at_least(value: float | None, bound: float, what: str) -> verdicts.Verdict:
 
 
 def targets(pooled: dict[str, fcs.SplitForecasts], hs: list[float], settings,
-            n_seeds: int) -> list[dict]:
-    """The issue's targets for each forecaster, on the seeds pooled (one row per target)."""
+            n_seeds: int, models: tuple[str, ...] = MODELS,
+            plan_models: tuple[str, ...] = ("forecaster_plan",)) -> list[dict]:
+    """The issue's targets for each forecaster of ``models``, on the seeds pooled (one row
+    per target); ``plan_models`` also get the flight-plan target."""
     rows: list[dict] = []
     test, ood = pooled["test"], pooled.get("ood")
 
@@ -145,7 +147,7 @@ def targets(pooled: dict[str, fcs.SplitForecasts], hs: list[float], settings,
     def idx(h: float) -> int | None:
         return hs.index(h) if h in hs else None
 
-    for model in MODELS:
+    for model in models:
         if model not in test.scores:
             continue
         for split, res in (("test", test), ("ood", ood)):
@@ -172,7 +174,7 @@ def targets(pooled: dict[str, fcs.SplitForecasts], hs: list[float], settings,
                 iv = fcs.interval_vs(test, model, "constant_velocity", h, settings)
                 add(model, f"not worse than constant velocity at {h_s:g} s", not_worse(iv),
                     _iv(iv))
-        if model == "forecaster_plan" and idx(10.0) is not None:
+        if model in plan_models and idx(10.0) is not None:
             iv = _ratio(test, model, "constant_velocity", idx(10.0), settings)
             add(model, "with the flight plan: median error <= 0.3 x constant velocity's at 10 s",
                 verdicts.relative_reduction_at_least(iv, 0.7, n_seeds, trained=True), _iv(iv))
