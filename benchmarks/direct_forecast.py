@@ -187,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=float, help="training origins every this many seconds")
     ap.add_argument("--lookahead", type=_floats, default=LOOKAHEAD_S,
                     help="plan lookaheads of direct_plan (s after the origin)")
-    ap.add_argument("--plan-prior", choices=("cv", "plan"), default="plan",
+    ap.add_argument("--plan-prior", choices=("cv", "plan", "blend"), default="blend",
                     help="position prior of direct_plan")
+    ap.add_argument("--plan-from", dest="plan_from", type=float, default=float("inf"),
+                    help="blend prior: the horizon (s) from which the prior is the plan itself")
     ap.add_argument("--tiny", action="store_true", help="a few segments, 2 members, 1 epoch")
     args = ap.parse_args(argv)
     if args.seeds < 1:
@@ -219,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         prior = args.plan_prior if name == "direct_plan" else "cv"
         models[k][name], _ = train_direct(train, val_frame,
                                           dataclasses.replace(configs[name], seed=seeds[k]),
-                                          horizons_s=hs, prior=prior)
+                                          horizons_s=hs, prior=prior,
+                                          plan_from_s=args.plan_from)
         train_s[k][name] = time.perf_counter() - t1
     del train
     pipeline = {}
@@ -238,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
                      "epochs": configs[names[0]].epochs, "lr": configs[names[0]].lr,
                      "origins_stride_s": configs[names[0]].origins_stride_s,
                      "noise_injection": {n: configs[n].noise_injection for n in names},
-                     "lookahead_s": list(args.lookahead), "plan_prior": args.plan_prior}
+                     "lookahead_s": list(args.lookahead), "plan_prior": args.plan_prior,
+                     "plan_from_s": args.plan_from}
     if args.split == "val":
         res, _ = fcs.forecast_split(origins["val"], {}, spreads, imm_cfg, envelope, settings,
                                     "val", {**models[0], **pipeline})

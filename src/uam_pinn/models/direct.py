@@ -57,7 +57,7 @@ from uam_pinn.physics.frames import Array
 #: Smallest normalisation std (a constant feature maps to 0).
 MIN_STD = 1e-6
 #: The position priors (``DirectConfig.prior``).
-PRIORS = ("cv", "plan")
+PRIORS = ("cv", "plan", "blend")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -72,10 +72,15 @@ class DirectConfig:
 
     feature: FeatureConfig = field(default_factory=FeatureConfig)
     horizons_s: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0, 10.0, 15.0)
-    #: What the position part is learned as the residual over: ``cv`` (constant velocity) or
-    #: ``plan`` (the planned position at each horizon; needs every horizon among
-    #: ``feature.plan_lookahead_s``).
+    #: What the position part is learned as the residual over: ``cv`` (constant velocity),
+    #: ``plan`` (the planned position at each horizon) or ``blend`` (per horizon h,
+    #: cv + w_h (plan - cv): w_h = 1 from ``plan_from_s`` on, below it the least-squares
+    #: weight on the training samples, ``training.direct.blend_weights``, kept in
+    #: ``DirectNorm.plan_weight``); ``plan`` and ``blend`` need every horizon among
+    #: ``feature.plan_lookahead_s``.
     prior: str = "cv"
+    #: ``blend``: the horizon (s) from which the prior is the plan itself (inf: none).
+    plan_from_s: float = float("inf")
 
     def __post_init__(self) -> None:
         hz = tuple(float(h) for h in self.horizons_s)
@@ -85,11 +90,11 @@ class DirectConfig:
         object.__setattr__(self, "horizons_s", hz)
         if self.prior not in PRIORS:
             raise ValueError(f"DirectConfig.prior = {self.prior!r}: allowed {', '.join(PRIORS)}")
-        if self.prior == "plan":
+        if self.prior != "cv":
             look = self.feature.plan_lookahead_s
             gone = [h for h in hz if not any(abs(v - h) < 1e-9 for v in look)]
             if gone:
-                raise ValueError(f"DirectConfig.prior = 'plan' needs every horizon among "
+                raise ValueError(f"DirectConfig.prior = {self.prior!r} needs every horizon among "
                                  f"feature.plan_lookahead_s; missing {gone}")
 
     def plan_index(self) -> list[int]:
@@ -103,21 +108,40 @@ class DirectConfig:
         return len(self.horizons_s)
 
 
-def direct_prior(base: Array, config: DirectConfig, points: Array | None = None) -> Array:
-    """(..., H, 12): the part of each horizon's local increment the network does not learn.
-    Prior ``cv``: the position constant velocity gives (``kinematic_step``'s position part);
-    ``plan``: the planned position at the horizon (plan points (..., L, 7)) minus the
-    state's, rotated by -psi horizontally; zero for the other states."""
-    xp = namespace(base)
+def _rotated(d: Array, psi: Array) -> Array:
+    """(..., H, 3) NED offsets rotated by -psi (..., 1) horizontally."""
+    xp = namespace(d)
+    c, s = xp.cos(psi), xp.sin(psi)
+    rot = [c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]]
+    return torch.stack(rot, -1) if isinstance(d, torch.Tensor) else np.stack(rot, -1)
+
+
+def prior_positions(base: Array, config: DirectConfig, points: Array | None = None
+                    ) -> tuple[Array, Array | None]:
+    """Local-frame position increments (..., H, 3) of constant velocity
+    (``kinematic_step``'s position part) and, with plan points (..., L, 7), of the plan (the
+    planned position at each horizon minus the state's, rotated by -psi; else None)."""
+    parts = [kinematic_step(base, float(h))[..., 0:3] for h in config.horizons_s]
+    cv = torch.stack(parts, -2) if isinstance(base, torch.Tensor) else np.stack(parts, -2)
+    if points is None or config.prior == "cv":
+        return cv, None
+    d = points[..., config.plan_index(), 0:3] - base[..., None, 0:3]
+    return cv, _rotated(d, base[..., 11:12])
+
+
+def direct_prior(base: Array, config: DirectConfig, points: Array | None = None,
+                 plan_weight: Array | None = None) -> Array:
+    """(..., H, 12): the part of each horizon's local increment the network does not learn,
+    by ``config.prior`` (``blend``: ``plan_weight`` (H,) the weight of the plan); zero for
+    the states other than the position."""
+    cv, plan = prior_positions(base, config, points)
     if config.prior == "plan":
-        d = points[..., config.plan_index(), 0:3] - base[..., None, 0:3]
-        psi = base[..., 11:12]
-        c, s = xp.cos(psi), xp.sin(psi)
-        rot = [c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]]
-        pos = torch.stack(rot, -1) if isinstance(base, torch.Tensor) else np.stack(rot, -1)
+        pos = plan
+    elif config.prior == "blend":
+        w = plan_weight[:, None]
+        pos = cv + w * (plan - cv)
     else:
-        parts = [kinematic_step(base, float(h))[..., 0:3] for h in config.horizons_s]
-        pos = torch.stack(parts, -2) if isinstance(base, torch.Tensor) else np.stack(parts, -2)
+        pos = cv
     if isinstance(base, torch.Tensor):
         return torch.cat([pos, torch.zeros((*pos.shape[:-1], N_STATES - 3), dtype=pos.dtype)],
                          -1)
@@ -127,25 +151,29 @@ def direct_prior(base: Array, config: DirectConfig, points: Array | None = None)
 @dataclass(frozen=True)
 class DirectNorm:
     """Training statistics, physical units: features (F,), and the increments less the prior
-    (H, 12)."""
+    (H, 12); ``plan_weight`` (H,) the ``blend`` prior's weight of the plan (else None)."""
 
     feat_mean: torch.Tensor
     feat_std: torch.Tensor
     out_mean: torch.Tensor
     out_std: torch.Tensor
+    plan_weight: torch.Tensor | None = None
 
     @classmethod
-    def fit(cls, feats: np.ndarray, residuals: np.ndarray) -> DirectNorm:
+    def fit(cls, feats: np.ndarray, residuals: np.ndarray,
+            plan_weight: np.ndarray | None = None) -> DirectNorm:
         """From features (S, F) and residuals (S, H, 12), NaN where a horizon is not valid."""
         f = np.asarray(feats, np.float64)
         r = np.asarray(residuals, np.float64)
         return cls(*(torch.from_numpy(a) for a in (
             f.mean(0), np.maximum(f.std(0), MIN_STD), np.nanmean(r, 0),
-            np.maximum(np.nanstd(r, 0), MIN_STD))))
+            np.maximum(np.nanstd(r, 0), MIN_STD))),
+            None if plan_weight is None else torch.as_tensor(plan_weight, dtype=torch.float64))
 
     def to(self, dtype: torch.dtype) -> DirectNorm:
-        return DirectNorm(*(getattr(self, k).to(dtype) for k in
-                            ("feat_mean", "feat_std", "out_mean", "out_std")))
+        return DirectNorm(*(None if getattr(self, k) is None else getattr(self, k).to(dtype)
+                            for k in ("feat_mean", "feat_std", "out_mean", "out_std",
+                                      "plan_weight")))
 
 
 def build_direct_head(config: DirectConfig, net: NetworkConfig) -> GaussianHead:
@@ -177,6 +205,8 @@ class DirectForecaster:
         self._head64: GaussianHead | None = None
         self._norm_np = tuple(getattr(norm, k).double().numpy() for k in
                               ("feat_mean", "feat_std", "out_mean", "out_std"))
+        self._plan_weight = (None if norm.plan_weight is None
+                             else norm.plan_weight.double().numpy())
 
     @property
     def feature(self) -> FeatureConfig:
@@ -242,7 +272,7 @@ class DirectForecaster:
         mean = mean.numpy().reshape(m, n, hz, N_STATES)
         var = var.numpy().reshape(m, n, hz, N_STATES)
         base = buffer[:, -1, :]
-        inc = mean * out_std + out_mean + direct_prior(base, self.config, points)[None]
+        inc = mean * out_std + out_mean + direct_prior(base, self.config, points, self._plan_weight)[None]
         states = compose(np.broadcast_to(base[None, :, None, :], inc.shape), inc)
         return states, _rotate_var_to_ned(var * out_std ** 2, base[None, :, None, 11])
 

@@ -32,6 +32,7 @@ from uam_pinn.models.direct import (
     DirectNorm,
     build_direct_head,
     direct_prior,
+    prior_positions,
 )
 from uam_pinn.models.forecaster import (
     N_STATES,
@@ -96,20 +97,44 @@ def build_direct_samples(frame: pd.DataFrame, config: DirectConfig,
                      torch.from_numpy(np.concatenate(plans)).float() if plans else None)
 
 
-def _residual(buffer: torch.Tensor, truth: torch.Tensor, config: DirectConfig,
-              points: torch.Tensor | None) -> torch.Tensor:
-    """(B, H, 12) local increment to the truth less the prior's (NaN where invalid)."""
+def _increment(buffer: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """(B, H, 12) local increment from the latest buffered state to the truth (NaN where
+    invalid)."""
     base = buffer[:, -1, :]
-    inc = local_increment(base[:, None, :].expand(-1, truth.shape[1], -1), truth)
-    return inc - direct_prior(base, config, points)
+    return local_increment(base[:, None, :].expand(-1, truth.shape[1], -1), truth)
+
+
+def _residual(buffer: torch.Tensor, truth: torch.Tensor, config: DirectConfig,
+              points: torch.Tensor | None, plan_weight: torch.Tensor | None) -> torch.Tensor:
+    """(B, H, 12) local increment to the truth less the prior's (NaN where invalid)."""
+    return _increment(buffer, truth) - direct_prior(buffer[:, -1, :], config, points,
+                                                    plan_weight)
+
+
+def blend_weights(seq: Sequences, config: DirectConfig) -> np.ndarray:
+    """(H,) the weight w_h of the plan in cv + w_h (plan - cv): at horizons from
+    ``config.plan_from_s`` on 1 (the plan itself), below it the least-squares weight for the
+    truth's position increment over the valid training samples and the three axes."""
+    buf = seq.buffer.double()
+    cv, plan = prior_positions(buf[:, -1, :], config, seq.plan[:, 0].double())
+    d_t = (_increment(buf, seq.truth.double())[..., 0:3] - cv).numpy()
+    d_p = (plan - cv).numpy()
+    ok = np.isfinite(d_t)
+    num = np.where(ok, d_t * d_p, 0.0).sum(axis=(0, 2))
+    den = np.where(ok, d_p * d_p, 0.0).sum(axis=(0, 2))
+    w = num / np.maximum(den, 1e-12)
+    return np.where(np.asarray(config.horizons_s) >= config.plan_from_s - 1e-9, 1.0, w)
 
 
 def fit_direct_norm(seq: Sequences, config: DirectConfig) -> DirectNorm:
-    """Normalisation from the training samples (features; residuals per horizon and state)."""
+    """Normalisation from the training samples (features; residuals per horizon and state;
+    the ``blend`` prior's weights)."""
     buf = seq.buffer.double()
     points = None if seq.plan is None else seq.plan[:, 0].double()
+    weight = blend_weights(seq, config) if config.prior == "blend" else None
+    w = None if weight is None else torch.from_numpy(weight)
     return DirectNorm.fit(step_inputs(buf, points).numpy(),
-                          _residual(buf, seq.truth.double(), config, points).numpy())
+                          _residual(buf, seq.truth.double(), config, points, w).numpy(), weight)
 
 
 def direct_loss(norm: DirectNorm, config: DirectConfig
@@ -123,7 +148,8 @@ def direct_loss(norm: DirectNorm, config: DirectConfig
         m, b = mean.shape[0], mean.shape[1]
         mean = mean.reshape(m, b, config.n_horizons, N_STATES)
         var = var.reshape(m, b, config.n_horizons, N_STATES)
-        target = (_residual(batch.buffer, batch.truth, config, points) - norm.out_mean) / norm.out_std
+        target = (_residual(batch.buffer, batch.truth, config, points, norm.plan_weight)
+                  - norm.out_mean) / norm.out_std
         valid = torch.isfinite(target)
         target = torch.where(valid, target, torch.zeros_like(target))
         err2 = (mean - target) ** 2
@@ -138,13 +164,15 @@ def direct_loss(norm: DirectNorm, config: DirectConfig
 
 def train_direct(train: pd.DataFrame, val: pd.DataFrame, config: ForecasterTrainConfig,
                  horizons_s: Sequence[float] = DirectConfig().horizons_s, prior: str = "cv",
+                 plan_from_s: float = float("inf"),
                  on_epoch: Callable[[dict], None] | None = None
                  ) -> tuple[DirectForecaster, dict]:
     """Fit a direct forecaster with ``config.feature``'s inputs at ``horizons_s``; keep the
     epoch with the lowest validation NLL. Returns (forecaster, info) as ``train_forecaster``."""
     if config.threads:
         torch.set_num_threads(config.threads)
-    direct = DirectConfig(feature=config.feature, horizons_s=tuple(horizons_s), prior=prior)
+    direct = DirectConfig(feature=config.feature, horizons_s=tuple(horizons_s), prior=prior,
+                          plan_from_s=plan_from_s)
     tr = build_direct_samples(train, direct, config.origins_stride_s)
     va = _subset(build_direct_samples(val, direct, config.origins_stride_s),
                  config.max_val_sequences, config.seed)
