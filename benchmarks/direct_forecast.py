@@ -57,6 +57,11 @@ COUNTERPART = {"direct": "forecaster", "direct_plan": "forecaster_plan"}
 #: Plan lookaheads (s after the origin) of ``direct_plan`` by default: every protocol horizon
 #: and points between them.
 LOOKAHEAD_S = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 12.5, 15.0)
+#: Defaults chosen on the validation split (docs/design.md, "The direct forecaster"): one call
+#: per forecast is cheap, so wider layers, 3x the training origins and more epochs than the
+#: multi-step forecaster's, in about its training time; direct_plan's position prior is the
+#: least-squares blend of constant velocity and the plan below 5 s and the plan from 5 s on.
+HIDDEN, EPOCHS, STRIDE_S, PLAN_FROM_S = "256,256", 20, 0.1, 5.0
 #: Calls per latency measurement (after 20 warm-up calls); the multi-step model's are slow.
 LATENCY_CALLS = {"direct": 300, "direct_plan": 300, "forecaster": 100, "forecaster_plan": 100}
 
@@ -180,16 +185,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--models", default="direct,direct_plan")
     ap.add_argument("--members", type=int)
-    ap.add_argument("--hidden", help="comma-separated widths, e.g. 256,256")
-    ap.add_argument("--epochs", type=int)
+    ap.add_argument("--hidden", default=HIDDEN, help="comma-separated widths")
+    ap.add_argument("--epochs", type=int, default=EPOCHS)
     ap.add_argument("--lr", type=float)
     ap.add_argument("--batch-size", dest="batch_size", type=int)
-    ap.add_argument("--stride", type=float, help="training origins every this many seconds")
+    ap.add_argument("--stride", type=float, default=STRIDE_S,
+                    help="training origins every this many seconds")
     ap.add_argument("--lookahead", type=_floats, default=LOOKAHEAD_S,
                     help="plan lookaheads of direct_plan (s after the origin)")
     ap.add_argument("--plan-prior", choices=("cv", "plan", "blend"), default="blend",
                     help="position prior of direct_plan")
-    ap.add_argument("--plan-from", dest="plan_from", type=float, default=float("inf"),
+    ap.add_argument("--plan-from", dest="plan_from", type=float, default=PLAN_FROM_S,
                     help="blend prior: the horizon (s) from which the prior is the plan itself")
     ap.add_argument("--tiny", action="store_true", help="a few segments, 2 members, 1 epoch")
     args = ap.parse_args(argv)

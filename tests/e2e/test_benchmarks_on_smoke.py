@@ -1,5 +1,5 @@
-"""The research benchmarks (benchmarks/forecast_ablation.py, physics_seeds.py and
-forecast_seeds.py) on tiny or smoke settings, on the smoke pipeline's data and models (its
+"""The research benchmarks (benchmarks/forecast_ablation.py, physics_seeds.py,
+forecast_seeds.py and direct_forecast.py) on tiny or smoke settings, on the smoke pipeline's data and models (its
 frozen copy: the workspace as the smoke ``dvc repro`` left it, which no test changes, so this
 module runs on either worker)."""
 
@@ -125,4 +125,37 @@ def test_forecast_seeds_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path)
     bad = subprocess.run([sys.executable, str(script), "--seeds", "0", "--out-dir", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--seeds 0: must be at least 1" in bad.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_direct_forecast_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:
+    """benchmarks/direct_forecast.py trains both direct models on the smoke pipeline's data,
+    scores them by the protocol beside the pipeline's multi-step forecasters (whose medians on
+    the same origins are the forecast stage's), and measures one forecast's latency of each."""
+    _ok(smoke["repro"])
+    root = smoke["frozen"]
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "direct_forecast.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--tiny", "--split", "test", "--params",
+         str(root / "params.yaml"), "--data-dir", str(root / "data" / "processed"),
+         "--models-dir", str(root / "models"), "--out-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((tmp_path / "extra_direct_forecast.json").read_text())
+    stage = json.loads((root / "reports" / "metrics" / "forecast.json").read_text())
+    hs = [f"{h:g}" for h in doc["horizons_s"]]
+    for direct, multi in (("direct", "forecaster"), ("direct_plan", "forecaster_plan")):
+        seed0, pipeline = doc["per_seed"][direct]
+        assert seed0["train_s"] > 0 and pipeline["seed"] == "pipeline"
+        per_h = stage["splits"]["test"]["models"][multi]["horizons"]
+        assert pipeline["median_ft"] == [per_h[h]["pos_err_median_ft"] for h in hs]
+        assert len(doc["vs_multistep"][direct]) == len(hs)
+        assert doc["latency_ms"][direct]["p99"] > 0 and doc["latency_ms"][multi]["p99"] > 0
+        assert any(t["model"] == direct for t in doc["targets"])
+    assert all(t["verdict"] != "holds" for t in doc["targets"])  # one seed never holds
+    md = (tmp_path / "extra_direct_forecast.md").read_text()
+    assert "## Latency of one forecast, in process" in md and "| direct_plan |" in md
+    bad = subprocess.run([sys.executable, str(script), "--models", "x", "--out-dir",
+                          str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--models x: allowed direct, direct_plan" in bad.stderr
     assert not (tmp_path / "x").exists()
