@@ -149,6 +149,20 @@ def markdown(summary: dict) -> str:
             t = "-" if r["train_s"] is None else f"{r['train_s']:.0f}"
             lines.append(f"| {name} | {r['seed']} | " + " | ".join(_cell(v) for v in r["median_ft"])
                          + f" | {r['diverged']} | {t} |")
+    for name, rows in summary["pooled_median_ft"].items():
+        cells = [f"{r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}]" if r[1] is not None else _cell(r[0])
+                 for r in rows]
+        lines.append(f"| {name} | pooled [95 %] | " + " | ".join(cells) + " | | |")
+    lines += ["", "## Claims, seeds pooled (the forecast stage's rules, "
+              f"{summary['n_seeds']} seeds)", "",
+              "| model | vs | horizon (s) | median difference (ft) [95 %] | best naive | verdict "
+              "| why |", "|---|---|---|---|---|---|---|"]
+    for c in summary["claims"]:
+        d = c["diff_ft"]
+        diff = ("n/a" if d["estimate"] is None else
+                f"{d['estimate']:.3g} [{d['lo']:.3g}, {d['hi']:.3g}]")
+        lines.append(f"| {c['model']} | {c['other']} | {c['horizon_s']:g} | {diff} | "
+                     f"{c['best_naive']} | {c['verdict']} | {c['reason']} |")
     lines += ["", "## Seed 0 against the multi-step model, same origins", "",
               "Ratio of median 3-D errors, direct / multi-step (the pipeline's seed-0 model), "
               "paired bootstrap 95 % interval over test segments; below 1: the direct model is "
@@ -241,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     splits = ("val",) if args.split == "val" else ("val", "test", "ood")
     origins = {s: fcs.origin_set(pd.read_parquet(paths[s], columns=list(fcs.FORECAST_COLUMNS)),
                                  settings.protocol, n_plan) for s in splits}
-    spreads, imm_cfg, _ = fcs.fit_on_validation(origins["val"], settings)
+    spreads, imm_cfg, chosen = fcs.fit_on_validation(origins["val"], settings)
     settings_text = {"members": configs[names[0]].members,
                      "hidden": list(configs[names[0]].hidden),
                      "epochs": configs[names[0]].epochs, "lr": configs[names[0]].lr,
@@ -277,6 +291,10 @@ def main(argv: list[str] | None = None) -> int:
             results[split].append(res)
     pooled = {split: pooled_split(origins[split], per_seed[split], envelope, settings)
               for split in ("test", "ood")}
+    full = fc_report.summarise(fcs.ForecastResult(splits=pooled, chosen=chosen,
+                                                  horizons_s=tuple(hs), envelope=envelope),
+                               settings, n_seeds=len(seeds))
+    claims = [c for c in full["splits"]["test"]["claims"] if c["model"] in names]
     pool = split_histories(paths["test"], next(iter(models[0].values())), hs)
     latency = {}
     for name, model in [*models[0].items(), *pipeline.items()]:
@@ -298,6 +316,10 @@ def main(argv: list[str] | None = None) -> int:
                         if COUNTERPART[name] in results["test"][0].scores else [])
                      for name in names},
         "vs_multistep": vs_multi,
+        "claims": claims,
+        "pooled_median_ft": {name: [[(d := full["splits"]["test"]["models"][name]["horizons"]
+                                      [f"{h:g}"])["pos_err_median_ft"], d["median_ci"]["lo"],
+                                     d["median_ci"]["hi"]] for h in hs] for name in names},
         "latency_ms": latency,
         "targets": targets(pooled, hs, settings, len(seeds), models=tuple(names),
                            plan_models=("direct_plan",)),
