@@ -106,6 +106,15 @@ def paired_ratios(res: fcs.SplitForecasts, a: str, b: str, hs: list[float], sett
     return out
 
 
+def by_rule(res: fcs.SplitForecasts, name: str) -> dict[str, int]:
+    """Diverged forecasts of a model summed over horizons, by the first rule each breaks."""
+    out: dict[str, int] = {}
+    for h in res.scores[name].horizons:
+        for rule, n in (h.n_diverged_by_rule or {}).items():
+            out[rule] = out.get(rule, 0) + int(n)
+    return {k: v for k, v in out.items() if v}
+
+
 def _cell(v) -> str:
     return "diverged" if v is None else f"{v:.3g}"
 
@@ -142,18 +151,22 @@ def markdown(summary: dict) -> str:
              f"{p['seconds']:.0f} s).", "",
              "Settings: " + "; ".join(f"`{k}`: {v}" for k, v in summary["settings"].items()), "",
              "## Median 3-D position error (ft) per seed", "",
-             "| model | seed | " + " | ".join(f"{h:g} s" for h in hs) + " | diverged | "
+             "| model | seed | " + " | ".join(f"{h:g} s" for h in hs) + " | diverged (by rule) | "
              "train s |", "|---|---|" + "---|" * (len(hs) + 2)]
     for name, rows in summary["per_seed"].items():
         for r in rows:
             t = "-" if r["train_s"] is None else f"{r['train_s']:.0f}"
+            rules = ", ".join(f"{k} {v}" for k, v in r.get("diverged_by_rule", {}).items())
+            div = f"{r['diverged']} ({rules})" if rules else f"{r['diverged']}"
             lines.append(f"| {name} | {r['seed']} | " + " | ".join(_cell(v) for v in r["median_ft"])
-                         + f" | {r['diverged']} | {t} |")
+                         + f" | {div} | {t} |")
     for name, rows in summary["pooled_median_ft"].items():
         cells = [f"{r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}]" if r[1] is not None else _cell(r[0])
                  for r in rows]
         lines.append(f"| {name} | pooled [95 %] | " + " | ".join(cells) + " | | |")
-    lines += ["", "## Claims, seeds pooled (the forecast stage's rules, "
+    lines += ["", "Rows `pipeline`: the pipeline's multi-step model (`models/forecaster`, "
+              "`models/forecaster_plan`) on the same origins.", "",
+              "## Claims, seeds pooled (the forecast stage's rules, "
               f"{summary['n_seeds']} seeds)", "",
               "| model | vs | horizon (s) | median difference (ft) [95 %] | best naive | verdict "
               "| why |", "|---|---|---|---|---|---|---|"]
@@ -307,12 +320,14 @@ def main(argv: list[str] | None = None) -> int:
         "per_seed": {name: [{"seed": seeds[k], "train_s": train_s[k][name],
                              "median_ft": median_row(results["test"][k], name),
                              "diverged": int(sum(h.n_diverged for h in
-                                                 results["test"][k].scores[name].horizons))}
+                                                 results["test"][k].scores[name].horizons)),
+                             "diverged_by_rule": by_rule(results["test"][k], name)}
                             for k in range(len(seeds))]
                      + ([{"seed": "pipeline", "train_s": None,
                           "median_ft": median_row(results["test"][0], COUNTERPART[name]),
                           "diverged": int(sum(h.n_diverged for h in results["test"][0].scores[
-                              COUNTERPART[name]].horizons))}]
+                              COUNTERPART[name]].horizons)),
+                          "diverged_by_rule": by_rule(results["test"][0], COUNTERPART[name])}]
                         if COUNTERPART[name] in results["test"][0].scores else [])
                      for name in names},
         "vs_multistep": vs_multi,
