@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -38,12 +39,13 @@ import pandas as pd
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_forecast import in_process, split_histories  # noqa: E402
+from bench_forecast import in_process, served, split_histories  # noqa: E402
 from common import provenance  # noqa: E402
 from forecast_seeds import SEED_STEP, TRAIN_COLUMNS, pooled_split, targets  # noqa: E402
 
 from uam_pinn import io
 from uam_pinn.evaluation import forecasts as fcs
+from uam_pinn.models.direct import save_direct
 from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.pipeline.forecast_config import forecast_settings
 from uam_pinn.pipeline.forecaster_config import forecaster_config
@@ -194,6 +196,13 @@ def markdown(summary: dict) -> str:
     for name, st in summary["latency_ms"].items():
         lines.append(f"| {name} | {st['n']} | {st['p50']:.3g} | {st['p99']:.3g} | "
                      f"{st['max']:.3g} |")
+    lines += ["", "Served (target p99 <= 20 ms): the model without the plan behind `mlflow models "
+              "serve --env-manager local` (as `benchmarks/bench_forecast.py` serves it: loopback "
+              "HTTP, one keep-alive connection, one history per request).", "",
+              "| model | calls | p50 (ms) | p99 (ms) | max (ms) |", "|---|---|---|---|---|"]
+    for name, st in summary["served_latency_ms"].items():
+        lines.append(f"| {name} | {st['n']} | {st['p50']:.3g} | {st['p99']:.3g} | "
+                     f"{st['max']:.3g} |")
     lines += ["", "## Targets, seeds pooled", "",
               "The rules of `forecast_seeds.py` (a target a trained model meets needs 3 seeds).",
               "", "| model | target | verdict | why |", "|---|---|---|---|"]
@@ -224,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="position prior of direct_plan")
     ap.add_argument("--plan-from", dest="plan_from", type=float, default=PLAN_FROM_S,
                     help="blend prior: the horizon (s) from which the prior is the plan itself")
+    ap.add_argument("--save-dir", type=Path,
+                    help="keep the seed-0 direct models here (<dir>/direct, <dir>/direct_plan: "
+                         "uam_pinn.load_forecaster and `uam-pinn forecast --model` read them)")
     ap.add_argument("--tiny", action="store_true", help="a few segments, 2 members, 1 epoch")
     args = ap.parse_args(argv)
     if args.seeds < 1:
@@ -309,11 +321,22 @@ def main(argv: list[str] | None = None) -> int:
                                settings, n_seeds=len(seeds))
     claims = [c for c in full["splits"]["test"]["claims"] if c["model"] in names]
     pool = split_histories(paths["test"], next(iter(models[0].values())), hs)
-    latency = {}
+    latency, latency_served = {}, {}
     for name, model in [*models[0].items(), *pipeline.items()]:
         own = split_histories(paths["test"], model, hs) if model.uses_plan else pool
         n = 40 if args.tiny else LATENCY_CALLS[name]
         latency[name] = {"n": n, **in_process(model, own, hs, n, warmup=20)}
+    with tempfile.TemporaryDirectory() as tmp:
+        keep = args.save_dir or Path(tmp)
+        for name, model in models[0].items():
+            save_direct(keep / name, model)
+        # served: the registry serves only a model without the plan (as the pipeline's)
+        served_dirs = {"direct": keep / "direct"} if "direct" in models[0] else {}
+        if "forecaster" in pipeline:
+            served_dirs["forecaster"] = args.models_dir / "forecaster"
+        for name, folder in served_dirs.items():
+            n = 20 if args.tiny else LATENCY_CALLS[name]
+            latency_served[name] = {"n": n, **served(folder, pool, hs, n, warmup=20)}
     summary = {
         "horizons_s": hs, "n_seeds": len(seeds), "train_seeds": seeds, "tiny": args.tiny,
         "settings": settings_text,
@@ -336,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
                                       [f"{h:g}"])["pos_err_median_ft"], d["median_ci"]["lo"],
                                      d["median_ci"]["hi"]] for h in hs] for name in names},
         "latency_ms": latency,
+        "served_latency_ms": latency_served,
         "targets": targets(pooled, hs, settings, len(seeds), models=tuple(names),
                            plan_models=("direct_plan",)),
         "provenance": provenance(args.data_dir, ("train", "val", "test", "ood"), t0),

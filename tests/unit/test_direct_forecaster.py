@@ -281,3 +281,81 @@ def test_blend_weight_is_the_least_squares_share_of_the_plan() -> None:
     # from plan_from_s on the prior is the plan itself
     late = DirectConfig(feature=feature, horizons_s=(0.5, 2.0), prior="blend", plan_from_s=2.0)
     np.testing.assert_allclose(td.blend_weights(seq, late), [0.7, 1.0], atol=1e-9)
+
+
+def test_save_and_load_give_the_same_forecasts(tmp_path) -> None:
+    from uam_pinn.models.direct import load_direct, save_direct
+    from uam_pinn.models.forecaster_loading import load_forecaster_folder
+
+    for plan, prior in ((False, "cv"), (True, "plan")):
+        model = random_direct(plan=plan, prior=prior)
+        folder = save_direct(tmp_path / f"m{plan}", model)
+        hist = turning_history(2, seed=5)
+        fp = plan_of(hist, 6.0, seed=3) if plan else None
+        want = model.forecast(hist, HZ, flight_plan=fp)
+        for loader in (load_direct, load_forecaster_folder):
+            got = loader(folder).forecast(hist, HZ, flight_plan=fp)
+            np.testing.assert_array_equal(got.mean, want.mean)
+            np.testing.assert_array_equal(got.total_var, want.total_var)
+
+
+def test_blend_model_round_trips_its_weights(tmp_path) -> None:
+    from uam_pinn.models.direct import load_direct, save_direct
+
+    model = random_direct(plan=True, prior="plan")
+    config = DirectConfig(feature=model.feature, horizons_s=HZ, prior="blend", plan_from_s=2.0)
+    norm = DirectNorm(model.norm.feat_mean, model.norm.feat_std, model.norm.out_mean,
+                      model.norm.out_std, torch.tensor([0.2, 0.5, 1.0, 1.0], dtype=torch.float64))
+    blend = DirectForecaster(config, model.net, model.head, norm)
+    back = load_direct(save_direct(tmp_path / "b", blend))
+    assert back.config == config and torch.equal(back.norm.plan_weight, norm.plan_weight)
+    hist = turning_history(1, seed=2)
+    fp = plan_of(hist, 6.0, seed=1)
+    np.testing.assert_array_equal(back.forecast(hist, HZ, flight_plan=fp).mean,
+                                  blend.forecast(hist, HZ, flight_plan=fp).mean)
+
+
+def test_corrupt_or_foreign_folders_are_one_line_errors(tmp_path) -> None:
+    import json
+
+    from uam_pinn.models.direct import WEIGHTS, load_direct, save_direct
+    from uam_pinn.models.forecaster_loading import load_forecaster_folder
+
+    folder = save_direct(tmp_path / "m", random_direct())
+    raw = bytearray((folder / WEIGHTS).read_bytes())
+    raw[-3] ^= 0xFF  # one weight's bytes
+    (folder / WEIGHTS).write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="do not match the digest"):
+        load_direct(folder)
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "config.json").write_text(json.dumps({"format": "gmr-v1"}))
+    with pytest.raises(ValueError, match=r"format 'gmr-v1'; a forecaster folder holds one of "
+                                         r"'forecaster-v1', 'direct-forecaster-v1'"):
+        load_forecaster_folder(tmp_path / "x")
+    with pytest.raises(ValueError, match="format 'gmr-v1', expected 'direct-forecaster-v1'"):
+        load_direct(tmp_path / "x")
+    with pytest.raises(ValueError, match="forecaster config not found"):
+        load_forecaster_folder(tmp_path / "nothing")
+
+
+def test_the_served_pyfunc_model_answers_from_a_direct_folder(tmp_path) -> None:
+    from types import SimpleNamespace
+
+    from mlflow.exceptions import MlflowException
+
+    from uam_pinn.models.direct import save_direct
+    from uam_pinn.serving import forecasts
+    from uam_pinn.serving.pyfunc_forecaster import ForecasterModel
+
+    model = random_direct()
+    folder = save_direct(tmp_path / "m", model)
+    served = ForecasterModel()
+    served.load_context(SimpleNamespace(artifacts={"model_dir": str(folder)}))
+    hist = turning_history(1, seed=8)[0]
+    table = pd.DataFrame(hist, columns=list(STATES))
+    answer = served.predict(None, table, {"horizons_s": [1.0, 5.0]})
+    assert list(answer.columns) == list(forecasts.ANSWER_COLUMNS) and len(answer) == 2
+    want = model.forecast(hist, [1.0, 5.0])
+    np.testing.assert_allclose(answer["x_mean"].to_numpy(), want.mean[:, 0], rtol=1e-12)
+    with pytest.raises(MlflowException, match="predicts only 0.5, 1, 2, 5 s"):
+        served.predict(None, table, {"horizons_s": [3.0]})

@@ -27,12 +27,17 @@ error.
 from __future__ import annotations
 
 import copy
+import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file
 
+from uam_pinn.io import write_json
 from uam_pinn.models.ensemble import BatchedMLP, GaussianHead
 from uam_pinn.models.forecaster import (
     N_PLAN,
@@ -51,11 +56,20 @@ from uam_pinn.models.forecaster import (
     subsample,
 )
 from uam_pinn.models.options import Activation
+from uam_pinn.models.store import (
+    CONFIG,
+    DIGEST_KEY,
+    check_tensors,
+    save_tensors,
+    tensor_digest,
+)
 from uam_pinn.physics.backend import namespace
 from uam_pinn.physics.frames import Array
 
 #: Smallest normalisation std (a constant feature maps to 0).
 MIN_STD = 1e-6
+FORMAT = "direct-forecaster-v1"
+WEIGHTS = "direct.safetensors"
 #: The position priors (``DirectConfig.prior``).
 PRIORS = ("cv", "plan", "blend")
 
@@ -294,11 +308,12 @@ class DirectForecaster:
         return StateForecast(mean, epi + ale if sample_aleatoric else epi,
                              _check_horizons(horizons_s))
 
-    def forecast(self, history: np.ndarray, horizons_s: Sequence[float], flight_plan=None
-                 ) -> ForecastResult:
+    def forecast(self, history: np.ndarray, horizons_s: Sequence[float], flight_plan=None, *,
+                 seed: int = 0, samples_per_member: int = 4) -> ForecastResult:
         """Mean and variances (N, H, 12), or (H, 12) for a (T, 12) history, of measured
         histories at 200 Hz, oldest first, physical units (``flight_plan``: (P, 7) or
-        (N, P, 7) at 200 Hz from the origin, plan models only)."""
+        (N, P, 7) at 200 Hz from the origin, plan models only). ``seed`` and
+        ``samples_per_member`` are the multi-step forecaster's; nothing is sampled here."""
         hist, single = _check_history(history)
         plan = flight_plan
         if plan is not None and single:
@@ -309,3 +324,94 @@ class DirectForecaster:
         if single:
             parts = [p[0] for p in parts]
         return ForecastResult(*parts, hz)
+
+
+# --------------------------------------------------------------------------- files
+def save_direct(directory: str | Path, model: DirectForecaster) -> Path:
+    """Write ``direct.safetensors`` (weights, tensor digest in its metadata) and
+    ``config.json`` (format ``direct-forecaster-v1``: configs, normalisation, training info)."""
+    directory = Path(directory)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.head.body.state_dict().items()}
+    save_tensors(directory / WEIGHTS, tensors, {DIGEST_KEY: tensor_digest(tensors)})
+    norm = {k: getattr(model.norm, k).double().tolist() for k in
+            ("feat_mean", "feat_std", "out_mean", "out_std")}
+    if model.norm.plan_weight is not None:
+        norm["plan_weight"] = model.norm.plan_weight.double().tolist()
+    cfg = asdict(model.config)
+    if not np.isfinite(cfg["plan_from_s"]):
+        cfg["plan_from_s"] = None  # JSON has no infinity
+    write_json(directory / CONFIG, {
+        "format": FORMAT, "direct": cfg,
+        "network": {**asdict(model.net), "hidden": list(model.net.hidden)},
+        "member_seeds": [model.net.seed + i for i in range(model.net.members)],
+        "normalisation": norm, "info": _jsonable(model.info)})
+    return directory
+
+
+def _jsonable(value):
+    """Training info as JSON values (enums by value, tuples as lists)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "value") and not isinstance(value, (int, float, str, bool)):
+        return value.value
+    return value
+
+
+def load_direct(path: str | Path) -> DirectForecaster:
+    """Rebuild a direct forecaster from its folder (no pickle).
+
+    Raises:
+        ValueError: missing or corrupt files, another model format, or tensors that do not
+            match the config (one line naming the file).
+    """
+    directory = Path(path)
+    cfg_path = directory / CONFIG
+    try:
+        doc = json.loads(cfg_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{cfg_path}: direct forecaster config not found") from None
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise ValueError(f"{cfg_path}: not valid JSON") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        fmt = doc.get("format") if isinstance(doc, dict) else None
+        raise ValueError(f"{cfg_path}: format {fmt!r}, expected {FORMAT!r}")
+    try:
+        raw = dict(doc["direct"])
+        feature = FeatureConfig(**raw.pop("feature"))
+        if raw.get("plan_from_s") is None:
+            raw["plan_from_s"] = float("inf")
+        config = DirectConfig(feature=feature, **raw)
+        net = NetworkConfig(**{**doc["network"], "hidden": tuple(doc["network"]["hidden"])})
+        stats = doc["normalisation"]
+        norm = DirectNorm(*(torch.tensor(stats[k], dtype=torch.float64) for k in
+                            ("feat_mean", "feat_std", "out_mean", "out_std")),
+                          torch.tensor(stats["plan_weight"], dtype=torch.float64)
+                          if "plan_weight" in stats else None)
+        if (norm.feat_mean.shape != (feature.n_features,)
+                or norm.out_mean.shape != (config.n_horizons, N_STATES)
+                or (config.prior == "blend") != (norm.plan_weight is not None)):
+            raise ValueError("normalisation statistics do not match the config")
+        head = build_direct_head(config, net)
+    except KeyError as err:
+        raise ValueError(f"{cfg_path}: missing key {err}; not a complete {FORMAT!r} config") from None
+    except (TypeError, ValueError, RuntimeError) as err:
+        msg = (str(err).splitlines() or [type(err).__name__])[0][:160]
+        raise ValueError(f"{cfg_path}: invalid direct forecaster config ({msg})") from None
+    wpath = directory / WEIGHTS
+    try:
+        tensors = load_file(str(wpath))
+        with safe_open(str(wpath), framework="pt") as handle:
+            meta = handle.metadata() or {}
+    except (FileNotFoundError, SafetensorError, OSError) as err:
+        raise ValueError(f"{wpath}: cannot read weights ({err})") from None
+    expected = head.body.state_dict()
+    if set(tensors) != set(expected) or any(
+            tuple(tensors[k].shape) != tuple(v.shape) for k, v in expected.items()):
+        raise ValueError(f"{wpath}: tensors do not match the config's architecture "
+                         f"({net.members} members, hidden {list(net.hidden)})")
+    check_tensors(wpath, tensors, meta.get(DIGEST_KEY))
+    head.body.load_state_dict(tensors)
+    head.eval()
+    return DirectForecaster(config, net, head, norm, doc.get("info"))

@@ -66,9 +66,10 @@ def load_forecaster(path_or_uri: str | Path) -> Forecaster:
     physical units, (N, T, 12) or (T, 12), and returns ``mean``, ``epistemic_var``,
     ``aleatoric_var`` and ``total_var``, each (N, H, 12) (or (H, 12)): the state at each
     horizon (s). The flight plan is not an input of this forecaster (``flight_plan`` must be
-    None).
+    None). A folder may also hold a direct forecaster (``models.direct``, written by
+    ``benchmarks/direct_forecast.py --save-dir``): the same call, at its trained horizons.
     """
-    from uam_pinn.models.forecaster import load_forecaster as load_folder
+    from uam_pinn.models.forecaster_loading import load_forecaster_folder as load_folder
 
     with _model_folder(path_or_uri, "forecaster") as folder:
         return load_folder(folder)

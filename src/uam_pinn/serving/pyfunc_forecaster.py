@@ -18,12 +18,13 @@ from uam_pinn.serving import forecasts
 
 
 class ForecasterModel(mlflow.pyfunc.PythonModel):
-    """pyfunc wrapper of ``load_forecaster(artifacts['model_dir'])``."""
+    """pyfunc wrapper of ``load_forecaster_folder(artifacts['model_dir'])`` (a multi-step or a
+    direct forecaster)."""
 
     def load_context(self, context) -> None:
-        from uam_pinn.models.forecaster import load_forecaster
+        from uam_pinn.models.forecaster_loading import load_forecaster_folder
 
-        self.model = load_forecaster(context.artifacts["model_dir"])
+        self.model = load_forecaster_folder(context.artifacts["model_dir"])
 
     def predict(self, context, model_input, params=None):
         params = params or {}
