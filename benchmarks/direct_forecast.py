@@ -41,7 +41,14 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_forecast import in_process, served, split_histories  # noqa: E402
 from common import provenance  # noqa: E402
-from forecast_seeds import SEED_STEP, TRAIN_COLUMNS, pooled_split, targets  # noqa: E402
+from forecast_seeds import (  # noqa: E402
+    SEED_STEP,
+    TRAIN_COLUMNS,
+    claims_table,
+    pooled_row,
+    pooled_split,
+    targets,
+)
 
 from uam_pinn import io
 from uam_pinn.evaluation import forecasts as fcs
@@ -163,21 +170,10 @@ def markdown(summary: dict) -> str:
             lines.append(f"| {name} | {r['seed']} | " + " | ".join(_cell(v) for v in r["median_ft"])
                          + f" | {div} | {t} |")
     for name, rows in summary["pooled_median_ft"].items():
-        cells = [f"{r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}]" if r[1] is not None else _cell(r[0])
-                 for r in rows]
-        lines.append(f"| {name} | pooled [95 %] | " + " | ".join(cells) + " | | |")
+        lines.append(pooled_row(name, rows))
     lines += ["", "Rows `pipeline`: the pipeline's multi-step model (`models/forecaster`, "
-              "`models/forecaster_plan`) on the same origins.", "",
-              "## Claims, seeds pooled (the forecast stage's rules, "
-              f"{summary['n_seeds']} seeds)", "",
-              "| model | vs | horizon (s) | median difference (ft) [95 %] | best naive | verdict "
-              "| why |", "|---|---|---|---|---|---|---|"]
-    for c in summary["claims"]:
-        d = c["diff_ft"]
-        diff = ("n/a" if d["estimate"] is None else
-                f"{d['estimate']:.3g} [{d['lo']:.3g}, {d['hi']:.3g}]")
-        lines.append(f"| {c['model']} | {c['other']} | {c['horizon_s']:g} | {diff} | "
-                     f"{c['best_naive']} | {c['verdict']} | {c['reason']} |")
+              "`models/forecaster_plan`) on the same origins."]
+    lines += claims_table(summary["claims"], summary["n_seeds"])
     lines += ["", "## Seed 0 against the multi-step model, same origins", "",
               "Ratio of median 3-D errors, direct / multi-step (the pipeline's seed-0 model), "
               "paired bootstrap 95 % interval over test segments; below 1: the direct model is "

@@ -212,6 +212,28 @@ def targets(pooled: dict[str, fcs.SplitForecasts], hs: list[float], settings,
     return rows
 
 
+def pooled_row(model: str, pooled: list) -> str:
+    """The seeds table's pooled row: median [95 % interval] per horizon."""
+    cells = ["diverged" if iv[0] is None else
+             f"{iv[0]:.3g} [{iv[1]:.3g}, {iv[2]:.3g}]" if iv[1] is not None else f"{iv[0]:.3g}"
+             for iv in pooled]
+    return f"| {model} | pooled [95 %] | " + " | ".join(cells) + " | | |"
+
+
+def claims_table(claims: list[dict], n_seeds: int) -> list[str]:
+    """The pooled claims section (markdown lines, a blank line first)."""
+    lines = ["", f"## Claims, seeds pooled (the forecast stage's rules, {n_seeds} seeds)", "",
+             "| model | vs | horizon (s) | median difference (ft) [95 %] | best naive | verdict "
+             "| why |", "|---|---|---|---|---|---|---|"]
+    for c in claims:
+        d = c["diff_ft"]
+        diff = ("n/a" if d["estimate"] is None else
+                f"{d['estimate']:.3g} [{d['lo']:.3g}, {d['hi']:.3g}]")
+        lines.append(f"| {c['model']} | {c['other']} | {c['horizon_s']:g} | {diff} | "
+                     f"{c['best_naive']} | {c['verdict']} | {c['reason']} |")
+    return lines
+
+
 def markdown(summary: dict) -> str:
     """The seeds table, the pooled claims and the targets."""
     hs = [f"{h:g}" for h in summary["horizons_s"]]
@@ -233,23 +255,8 @@ def markdown(summary: dict) -> str:
             t = "-" if r["train_s"] is None else f"{r['train_s']:.0f}"
             lines.append(f"| {model} | {r['seed']} | " + " | ".join(cells)
                          + f" | {r['diverged']} | {t} |")
-        pooled = summary["pooled_median_ft"][model]
-        cells = []
-        for iv in pooled:
-            cells.append("diverged" if iv[0] is None else
-                         f"{iv[0]:.3g} [{iv[1]:.3g}, {iv[2]:.3g}]" if iv[1] is not None
-                         else f"{iv[0]:.3g}")
-        lines.append(f"| {model} | pooled [95 %] | " + " | ".join(cells) + " | | |")
-    lines += ["", "## Claims, seeds pooled (the forecast stage's rules, "
-              f"{summary['n_seeds']} seeds)", "",
-              "| model | vs | horizon (s) | median difference (ft) [95 %] | best naive | verdict "
-              "| why |", "|---|---|---|---|---|---|---|"]
-    for c in summary["claims"]:
-        d = c["diff_ft"]
-        diff = ("n/a" if d["estimate"] is None else
-                f"{d['estimate']:.3g} [{d['lo']:.3g}, {d['hi']:.3g}]")
-        lines.append(f"| {c['model']} | {c['other']} | {c['horizon_s']:g} | {diff} | "
-                     f"{c['best_naive']} | {c['verdict']} | {c['reason']} |")
+        lines.append(pooled_row(model, summary["pooled_median_ft"][model]))
+    lines += claims_table(summary["claims"], summary["n_seeds"])
     lines += ["", "## Targets, seeds pooled", "",
               "Ratios and differences with their paired bootstrap 95 % interval over test "
               "segments; coverage, sigma ratio, Spearman and the OOD ratio are point values of "
