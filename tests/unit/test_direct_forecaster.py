@@ -359,3 +359,27 @@ def test_the_served_pyfunc_model_answers_from_a_direct_folder(tmp_path) -> None:
     np.testing.assert_allclose(answer["x_mean"].to_numpy(), want.mean[:, 0], rtol=1e-12)
     with pytest.raises(MlflowException, match="predicts only 0.5, 1, 2, 5 s"):
         served.predict(None, table, {"horizons_s": [3.0]})
+
+
+def test_the_public_loader_and_the_cli_read_a_direct_folder(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    import uam_pinn
+    from uam_pinn.models.direct import save_direct
+
+    model = random_direct()
+    folder = save_direct(tmp_path / "m", model)
+    hist = turning_history(1, seed=6)[0]
+    got = uam_pinn.load_forecaster(folder).forecast(hist, [0.5, 2.0])
+    np.testing.assert_array_equal(got.mean, model.forecast(hist, [0.5, 2.0]).mean)
+    pd.DataFrame(hist, columns=list(STATES)).to_parquet(tmp_path / "h.parquet")
+    cmd = [sys.executable, "-m", "uam_pinn.serving.cli", "forecast", "--model", str(folder),
+           "--input", str(tmp_path / "h.parquet"), "--output", str(tmp_path / "o.parquet")]
+    ok = subprocess.run(cmd + ["--horizons", "0.5,2"], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    out = pd.read_parquet(tmp_path / "o.parquet")
+    np.testing.assert_allclose(out["x_mean"].to_numpy(), got.mean[:, 0], rtol=1e-12)
+    bad = subprocess.run(cmd + ["--horizons", "3"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "predicts only 0.5, 1, 2, 5 s" in bad.stderr
