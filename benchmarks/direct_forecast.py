@@ -314,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
               for split in ("test", "ood")}
     full = fc_report.summarise(fcs.ForecastResult(splits=pooled, chosen=chosen,
                                                   horizons_s=tuple(hs), envelope=envelope),
-                               settings, n_seeds=len(seeds))
+                               settings, n_seeds=len(seeds), plan_models=("direct_plan",),
+                               trained=tuple(names))
     claims = [c for c in full["splits"]["test"]["claims"] if c["model"] in names]
     pool = split_histories(paths["test"], next(iter(models[0].values())), hs)
     latency, latency_served = {}, {}

@@ -152,6 +152,9 @@ def test_direct_forecast_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path:
         assert len(doc["vs_multistep"][direct]) == len(hs)
         assert doc["latency_ms"][direct]["p99"] > 0 and doc["latency_ms"][multi]["p99"] > 0
         assert any(t["model"] == direct for t in doc["targets"])
+    # the plan model is held to plan following too, as the forecast stage holds its plan model
+    assert {c["other"] for c in doc["claims"] if c["model"] == "direct_plan"} == {
+        "constant_velocity", "imm", "plan_following"}
     assert all(t["verdict"] != "holds" for t in doc["targets"])  # one seed never holds
     md = (tmp_path / "extra_direct_forecast.md").read_text()
     assert "## Latency of one forecast, in process" in md and "| direct_plan |" in md

@@ -45,8 +45,12 @@ def _iv(iv) -> dict:
     return {"estimate": _f(iv.estimate), "lo": _f(iv.lo), "hi": _f(iv.hi)}
 
 
-def summarise(result: ForecastResult, settings, n_seeds: int = 1) -> dict:
-    """JSON-safe summary: scores per split/model/horizon, intervals and claim verdicts."""
+def summarise(result: ForecastResult, settings, n_seeds: int = 1,
+              plan_models: tuple[str, ...] = PLAN_MODELS,
+              trained: tuple[str, ...] = TRAINED) -> dict:
+    """JSON-safe summary: scores per split/model/horizon, intervals and claim verdicts
+    (``plan_models``: the models also held to plan following; ``trained``: the models whose
+    claims need the verdict rules' training seeds)."""
     out: dict = {"horizons_s": list(result.horizons_s), "chosen_on_validation": result.chosen,
                  "envelope_max_speed_fps": result.envelope.max_speed_fps, "n_seeds": n_seeds,
                  "splits": {}}
@@ -62,7 +66,8 @@ def summarise(result: ForecastResult, settings, n_seeds: int = 1) -> dict:
             models[name] = {"horizons": per_h, "seconds": res.seconds.get(name)}
         out["splits"][split] = {"n_origins": res.n_origins, "n_segments": res.n_segments,
                                 "models": models, "seconds": res.seconds,
-                                "claims": _claims(res, hs, settings, n_seeds)}
+                                "claims": _claims(res, hs, settings, n_seeds, plan_models,
+                                                  trained)}
     return _json_safe(out)
 
 
@@ -75,7 +80,9 @@ def _median_interval(sc, h: int, settings):
                                      n_boot=settings.n_boot, seed=settings.seed + 100 + h)
 
 
-def _claims(res, hs: list[float], settings, n_seeds: int) -> list[dict]:
+def _claims(res, hs: list[float], settings, n_seeds: int,
+            plan_models: tuple[str, ...] = PLAN_MODELS,
+            trained: tuple[str, ...] = TRAINED) -> list[dict]:
     """Each learned model and the IMM against constant velocity and against the IMM, at the
     table's horizons, with the verdict rules of ``evaluation.verdicts``."""
     rows = []
@@ -88,7 +95,7 @@ def _claims(res, hs: list[float], settings, n_seeds: int) -> list[dict]:
             h = hs.index(h_s)
             naive = best_naive(res, h)
             others = ["constant_velocity", "imm"]
-            if model in PLAN_MODELS and PLAN_FOLLOWING in res.scores:
+            if model in plan_models and PLAN_FOLLOWING in res.scores:
                 # a model that sees the plan must also beat following the plan
                 others.append(PLAN_FOLLOWING)
                 med = res.scores[PLAN_FOLLOWING].horizons[h].pos_err_median_ft
@@ -104,7 +111,7 @@ def _claims(res, hs: list[float], settings, n_seeds: int) -> list[dict]:
                     v = verdicts.Verdict(verdicts.DOES_NOT_HOLD, "median error infinite: at "
                                          "least half of its forecasts diverged")
                 else:
-                    v = verdicts.beats(vs, vs_naive, n_seeds=n_seeds, trained=model in TRAINED)
+                    v = verdicts.beats(vs, vs_naive, n_seeds=n_seeds, trained=model in trained)
                 rows.append({"model": model, "other": other, "horizon_s": h_s,
                              "best_naive": naive, "diff_ft": _iv(vs),
                              "diff_vs_best_naive_ft": _iv(vs_naive), "verdict": v.label,
