@@ -811,6 +811,7 @@ stages:
       - reports/tables/table1.json
       - reports/tables/extra_physics_seeds.json
       - reports/tables/extra_forecast_seeds.json
+      - reports/tables/extra_direct_forecast.json
     outs:
       - reports/REPORT.md:
           cache: false

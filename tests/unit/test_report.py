@@ -471,6 +471,39 @@ def test_load_metrics_reads_the_forecast_seeds_table(tmp_path: Path) -> None:
     assert report.load_metrics(tmp_path)["forecast_seeds"]["n_seeds"] == 3
 
 
+def _direct_doc() -> dict[str, Any]:
+    doc = _seeds_doc()
+    doc.pop("seed0_from_pipeline")
+    doc["provenance"] = {"when": "2026-12-25", "commit": "def5678",
+                         "data_md5": {"test": "7a13bac7bf93", "val": "8002b8f4fb1b"}}
+    doc["pooled_median_ft"] = {"direct": [[0.1, 0.09, 0.11], [7.2, 6.3, 8.0]]}
+    doc["latency_ms"] = {"direct": {"n": 300, "p50": 1.23, "p99": 1.4},
+                         "forecaster": {"n": 100, "p50": 121.0, "p99": 171.0}}
+    doc["served_latency_ms"] = {"direct": {"n": 300, "p50": 19.9, "p99": 33.0}}
+    return doc
+
+
+def test_direct_forecast_section_shows_medians_latency_and_targets(tmp_path: Path) -> None:
+    assert report._direct_forecast({}) == []
+    same = {"direct_forecast": _direct_doc(),
+            "register": {"test_data_md5": "7a13bac7bf939cd2aac447e505b4e8f3"}}
+    flat = " ".join("\n".join(report._direct_forecast(same)).split())
+    assert "### The direct forecaster (a study, not in `dvc repro`), 3 training seeds" in flat
+    assert "| direct | 0.1 [0.09, 0.11] | 7.2 [6.3, 8] |" in flat
+    assert "| direct | in process | 300 | 1.23 | 1.4 |" in flat
+    assert "| direct | served | 300 | 19.9 | 33 |" in flat
+    assert "| forecaster | in process | 100 | 121 | 171 |" in flat
+    assert "Targets: 1 hold, 2 do not hold, 0 inconclusive." in flat
+    assert "NOT the test data" not in flat and "commit def5678" in flat
+    other = dict(same, register={"test_data_md5": "0" * 32})
+    assert "NOT the test data of the rest of this report" in "\n".join(
+        report._direct_forecast(other))
+    (tmp_path / "metrics").mkdir()
+    (tmp_path / "tables").mkdir()
+    (tmp_path / "tables" / "extra_direct_forecast.json").write_text(json.dumps(_direct_doc()))
+    assert report.load_metrics(tmp_path)["direct_forecast"]["latency_ms"]["direct"]["n"] == 300
+
+
 def _fc_summary(by_rule: bool = True) -> dict:
     def h(hs, n_div, rules):
         d = {"horizon_s": hs, "n": 100, "n_diverged": n_div, "pos_err_median_ft": 1.0}

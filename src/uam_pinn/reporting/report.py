@@ -341,7 +341,25 @@ def _forecast(m: dict) -> list[str]:
         out += ["### Differences of median error (test) and verdicts", "",
                 fc.claims_table(summary, "test"), ""]
     out += _forecast_seeds(m)
+    out += _direct_forecast(m)
     return out
+
+
+def _pooled_and_targets(doc: dict) -> tuple[list[str], str, str]:
+    """A seeds benchmark's pooled medians table, its target counts line and targets table."""
+    hs = [f"{h:g} s" for h in doc.get("horizons_s") or []]
+    rows = []
+    for model, cells in (doc.get("pooled_median_ft") or {}).items():
+        rows.append([model, *[("diverged" if c[0] is None else f"{fmt(c[0])} [{fmt(c[1])}, "
+                               f"{fmt(c[2])}]") for c in cells]])
+    targets = [[t.get("model"), t.get("target"), t.get("verdict"), t.get("reason")]
+               for t in doc["targets"]]
+    counts = {v: sum(t.get("verdict") == v for t in doc["targets"])
+              for v in (HOLDS, FAILS, INCONCLUSIVE)}
+    return ([_table(rows, ["model (seeds pooled)", *hs]), ""],
+            f"Targets: {counts[HOLDS]} hold, {counts[FAILS]} do not hold, "
+            f"{counts[INCONCLUSIVE]} inconclusive.",
+            _table(targets, ["model", "target", "verdict", "why"]))
 
 
 def _forecast_seeds(m: dict) -> list[str]:
@@ -353,15 +371,7 @@ def _forecast_seeds(m: dict) -> list[str]:
     n, prov = doc.get("n_seeds"), doc.get("provenance") or {}
     data = str((m.get("register") or {}).get("test_data_md5") or "")
     same = bool(data) and data.startswith(str(prov.get("test_md5") or "-"))
-    hs = [f"{h:g} s" for h in doc.get("horizons_s") or []]
-    rows = []
-    for model, cells in (doc.get("pooled_median_ft") or {}).items():
-        rows.append([model, *[("diverged" if c[0] is None else f"{fmt(c[0])} [{fmt(c[1])}, "
-                               f"{fmt(c[2])}]") for c in cells]])
-    targets = [[t.get("model"), t.get("target"), t.get("verdict"), t.get("reason")]
-               for t in doc["targets"]]
-    counts = {v: sum(t.get("verdict") == v for t in doc["targets"])
-              for v in (HOLDS, FAILS, INCONCLUSIVE)}
+    medians, counts, targets = _pooled_and_targets(doc)
     return [f"### The forecasters over {n} training seeds", "",
             f"`python benchmarks/forecast_seeds.py` ({prov.get('when')}, commit "
             f"{prov.get('commit')}, test data md5 {prov.get('test_md5')}"
@@ -373,10 +383,35 @@ def _forecast_seeds(m: dict) -> list[str]:
             "pooled and bootstrapped by whole test segments. Median 3-D error (ft) [95 %]; the "
             "claims against constant velocity, the IMM and plan following over the pooled "
             "seeds: tables/extra_forecast_seeds.md.", "",
-            _table(rows, ["model (seeds pooled)", *hs]), "",
-            f"Targets: {counts[HOLDS]} hold, {counts[FAILS]} do not hold, "
-            f"{counts[INCONCLUSIVE]} inconclusive.", "",
-            _table(targets, ["model", "target", "verdict", "why"]), ""]
+            *medians, counts, "", targets, ""]
+
+
+def _direct_forecast(m: dict) -> list[str]:
+    """The direct forecaster study (``benchmarks/direct_forecast.py``), if run: the pooled
+    medians, one forecast's latency and the issue's targets."""
+    doc = m.get("direct_forecast")
+    if not isinstance(doc, dict) or not doc.get("targets"):
+        return []
+    prov = doc.get("provenance") or {}
+    test_md5 = str((prov.get("data_md5") or {}).get("test") or "-")
+    data = str((m.get("register") or {}).get("test_data_md5") or "")
+    same = bool(data) and data.startswith(test_md5)
+    medians, counts, targets = _pooled_and_targets(doc)
+    lat = []
+    for kind, where in (("latency_ms", "in process"), ("served_latency_ms", "served")):
+        for name, st in (doc.get(kind) or {}).items():
+            lat.append([name, where, st.get("n"), fmt(st.get("p50")), fmt(st.get("p99"))])
+    return [f"### The direct forecaster (a study, not in `dvc repro`), {doc.get('n_seeds')} "
+            "training seeds", "",
+            f"`python benchmarks/direct_forecast.py --split test --seeds {doc.get('n_seeds')}` "
+            f"({prov.get('when')}, commit {prov.get('commit')}, test data md5 {test_md5}"
+            + ("" if same else ", NOT the test data of the rest of this report") + "): every "
+            "horizon in one network call on the same own-frame history, scored as the forecast "
+            "stage scores a forecaster, the seeds pooled. Median 3-D error (ft) [95 %]; claims, "
+            "per-seed rows and the comparison with the multi-step models on the same origins: "
+            "tables/extra_direct_forecast.md.", "",
+            *medians, "One forecast (one history, all horizons and members), ms:", "",
+            _table(lat, ["model", "where", "calls", "p50", "p99"]), "", counts, "", targets, ""]
 
 
 def _conflict(m: dict) -> list[str]:
@@ -636,12 +671,14 @@ def _read_json(path: Path) -> dict:
 def load_metrics(reports_dir: Path) -> dict[str, dict]:
     """Every ``metrics/*.json`` by file stem, ``tables/table1.json`` as "table1",
     ``tables/extra_physics_seeds.json`` (``benchmarks/physics_seeds.py``) as "physics_seeds"
-    and ``tables/extra_forecast_seeds.json`` (``benchmarks/forecast_seeds.py``) as
-    "forecast_seeds"."""
+    ``tables/extra_forecast_seeds.json`` (``benchmarks/forecast_seeds.py``) as
+    "forecast_seeds" and ``tables/extra_direct_forecast.json``
+    (``benchmarks/direct_forecast.py``) as "direct_forecast"."""
     reports_dir = Path(reports_dir)
     metrics = {p.stem: _read_json(p) for p in sorted((reports_dir / "metrics").glob("*.json"))}
     for stem, key in (("table1", "table1"), ("extra_physics_seeds", "physics_seeds"),
-                      ("extra_forecast_seeds", "forecast_seeds")):
+                      ("extra_forecast_seeds", "forecast_seeds"),
+                      ("extra_direct_forecast", "direct_forecast")):
         path = reports_dir / "tables" / f"{stem}.json"
         if path.is_file():
             metrics[key] = _read_json(path)
