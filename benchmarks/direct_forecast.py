@@ -269,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     pipeline = {}
     for name in names:
         folder = args.models_dir / COUNTERPART[name]
-        if folder.is_dir() and not args.tiny:
+        if folder.is_dir():
             pipeline[COUNTERPART[name]] = load_forecaster(folder)
 
     n_plan = fcs.plan_samples_needed({**models[0], **pipeline}, settings.protocol)
