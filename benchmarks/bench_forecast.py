@@ -1,19 +1,22 @@
-"""Forecast latency: the trained forecaster, one history per call, in process and behind a real
-`mlflow models serve` (loopback HTTP).
+"""Forecast latency: a trained forecaster (multi-step or direct), one history per call, in
+process and behind two real servers (loopback HTTP).
 
-    python benchmarks/bench_forecast.py [--model models/forecaster [models/forecaster_plan]]
-                                        [--tiny] [--out FILE]
+    python benchmarks/bench_forecast.py [--model models/forecaster [models/forecaster_plan]
+                                        [models/direct]] [--tiny] [--out FILE]
 
 One forecast = one measured history (the model's window, ``feature.n_samples`` at 200 Hz: 401
 samples for the default 1.8 s history and its 0.2 s line fit; from
 data/processed/test.parquet, an origin every 2 s of the first test segments, cycled) at the
 protocol's 6 horizons (params.yaml ``forecast.horizons_s``), every member and sampled path
-(``Forecaster.forecast`` defaults); a plan model also gets the flight plan (``ref_*``) of the
-forecast window. After a warm-up: p50 / p99 / max of sequential calls (ms), target p99 <= 5 ms;
-then, for a model without plan input, the same histories as single-history requests to the
-registered pyfunc model ``uam-pinn-forecaster`` (logged into a throw-away SQLite MLflow DB,
-served with ``--env-manager local`` on 127.0.0.1) on one keep-alive connection, end to end,
-target p99 <= 20 ms. The pyfunc takes no flight plan, so a plan model is timed in process only.
+(``forecast`` defaults); a plan model also gets the flight plan (``ref_*``) of the forecast
+window. After a warm-up: p50 / p99 / max of sequential calls (ms), target p99 <= 5 ms; then,
+for a model without plan input, the same histories as single-history requests on one
+keep-alive connection, end to end, target p99 <= 20 ms, to two servers: the registered pyfunc
+model ``uam-pinn-forecaster`` (logged into a throw-away SQLite MLflow DB, served by ``mlflow
+models serve --env-manager local``) and ``uam-pinn serve`` of the folder (our own server,
+``uam_pinn.serving.server``). The pyfunc takes no flight plan, so a plan model is timed in
+process only. A direct forecaster's folder (``benchmarks/direct_forecast.py --save-dir``) is
+timed the same way.
 
 ``--tiny``: an untrained forecaster of the default architecture on synthetic histories (or the
 ``--model`` folders given), few calls (CI); writes to a temporary file unless ``--out`` is given.
@@ -39,10 +42,11 @@ import torch
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, scoring_server, update_section  # noqa: E402
+from common import machine, scoring_server, uam_pinn_server, update_section  # noqa: E402
 
 from uam_pinn.data.schema import PLAN, STATES
 from uam_pinn.models import forecaster as fcm
+from uam_pinn.models.forecaster_loading import load_forecaster_folder
 from uam_pinn.physics.constants import G_FTPS2
 from uam_pinn.serving import forecasts
 from uam_pinn.serving import registry as serving
@@ -57,6 +61,8 @@ ORIGIN_STEP_S = 2.0
 #: Most distinct histories (cycled through by the calls).
 POOL = 200
 TARGET_LOCAL_MS, TARGET_SERVED_MS = 5.0, 20.0
+#: The servers timed: ``served(server=key)`` -> the label in the table.
+SERVERS = {"mlflow": "`mlflow models serve`", "uam-pinn": "`uam-pinn serve`"}
 SAMPLES_PER_MEMBER = inspect.signature(fcm.Forecaster.forecast).parameters[
     "samples_per_member"].default
 
@@ -166,27 +172,34 @@ def network_floor(model: fcm.Forecaster, pool: list, n: int, warmup: int) -> dic
     return {"p50_us": 1e3 * float(np.percentile(ms, 50)), "mib": weights / 2 ** 20}
 
 
-def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup: int) -> dict:
-    """p50 / p99 / max (ms) of ``n`` sequential single-history requests to
-    ``models:/uam-pinn-forecaster@champion`` behind ``mlflow models serve``, end to end."""
+def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup: int,
+           server: str = "mlflow") -> dict:
+    """p50 / p99 / max (ms) of ``n`` sequential single-history requests, end to end, on one
+    keep-alive connection: ``server="mlflow"``: ``models:/uam-pinn-forecaster@champion`` behind
+    ``mlflow models serve`` (the folder logged and registered in a throw-away SQLite DB);
+    ``server="uam-pinn"``: the folder behind ``uam-pinn serve``. The same JSON bodies."""
+    bodies = [json.dumps({"dataframe_split": {"columns": list(STATES),
+                                              "data": pool[i % len(pool)][0].tolist()},
+                          "params": {"horizons_s": horizons_s}}) for i in range(n)]
     with tempfile.TemporaryDirectory() as tmp:
-        uri = f"sqlite:///{tmp}/mlflow.db"
-        os.environ["MLFLOW_TRACKING_URI"] = uri
-        from mlflow.tracking import MlflowClient
+        log = Path(tmp) / "serve.log"
+        if server == "uam-pinn":
+            up = uam_pinn_server(model_dir, log)
+        else:
+            uri = f"sqlite:///{tmp}/mlflow.db"
+            os.environ["MLFLOW_TRACKING_URI"] = uri
+            from mlflow.tracking import MlflowClient
 
-        from uam_pinn.pipeline import tracking
+            from uam_pinn.pipeline import tracking
 
-        exp = tracking.ensure_experiment(uri=uri)
-        run = MlflowClient(uri).create_run(exp, run_name="bench_forecast").info.run_id
-        example = pd.DataFrame(pool[0][0], columns=list(STATES))
-        model_uri = forecasts.log_forecaster(run, uri, model_dir, example)
-        serving.register_and_promote(model_uri, uri, 0.0, run, kind=serving.FORECASTER)
-        with scoring_server(f"models:/{serving.FORECASTER.name}@{serving.CHAMPION}", uri,
-                            Path(tmp) / "serve.log") as (url, session):
+            exp = tracking.ensure_experiment(uri=uri)
+            run = MlflowClient(uri).create_run(exp, run_name="bench_forecast").info.run_id
+            example = pd.DataFrame(pool[0][0], columns=list(STATES))
+            model_uri = forecasts.log_forecaster(run, uri, model_dir, example)
+            serving.register_and_promote(model_uri, uri, 0.0, run, kind=serving.FORECASTER)
+            up = scoring_server(f"models:/{serving.FORECASTER.name}@{serving.CHAMPION}", uri, log)
+        with up as (url, session):
             headers = {"Content-Type": "application/json"}
-            bodies = [json.dumps({"dataframe_split": {"columns": list(STATES),
-                                                      "data": pool[i % len(pool)][0].tolist()},
-                                  "params": {"horizons_s": horizons_s}}) for i in range(n)]
             answer = session.post(f"{url}/invocations", data=bodies[0], headers=headers)
             answer.raise_for_status()
             if len(answer.json()["predictions"]) != len(horizons_s):
@@ -234,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"error: {folder}: no trained forecaster (run dvc repro first)",
                       file=sys.stderr)
                 return 2
-            model = fcm.load_forecaster(folder)
+            model = load_forecaster_folder(folder)
+            multi_step = isinstance(model, fcm.Forecaster)
             if tiny_model:
                 pool = [(h, None) for h in turning_histories(POOL, model.feature.n_samples,
                                                               model.feature.dt_s, seed=9)]
@@ -246,39 +260,49 @@ def main(argv: list[str] | None = None) -> int:
                 pool = split_histories(args.data, model, hz)
             n_pool = max(n_pool, len(pool))
             name = "untrained forecaster" if tiny_model else f"`{_rel(folder)}`"
-            steps = math.ceil(max(hz) / model.feature.step_s - 1e-9)
-            paths = model.n_members * (1 + SAMPLES_PER_MEMBER)  # + each member's mean path
             local = in_process(model, pool, hz, n, warmup)
-            floor = network_floor(model, pool, 10 * n, warmup)
             plan = (f" + its flight plan ({pool[0][1].shape[0]} samples)" if model.uses_plan
                     else "")
-            rows += [
+            rows.append(
                 f"| {name}{plan}, in process, p50 / p99 / max over {n} (target p99 <= "
                 f"{TARGET_LOCAL_MS:g} ms) | {local['p50']:.2f} / {local['p99']:.2f} / "
-                f"{local['max']:.2f} ms |",
-                f"| {name}: work per forecast | history of {model.feature.n_samples} samples "
-                f"({model.feature.history_s:g} s history + {model.feature.history_fit_s:g} s "
-                f"line fit), then {steps} sequential learned steps of "
-                f"{model.feature.step_s:g} s to {max(hz):g} s, each over {model.n_members} "
-                f"members x (1 mean path + {SAMPLES_PER_MEMBER} samples) = {paths} paths "
-                f"(p50 / steps = {1e3 * local['p50'] / steps:.0f} us) |",
-                f"| {name}: the network alone on one step's {paths} paths (float64 weights "
-                f"{floor['mib']:.1f} MiB), p50; x {steps} steps = the least a forecast can take "
-                f"on this machine with this network | {floor['p50_us']:.0f} us; "
-                f"{steps * floor['p50_us'] / 1e3:.1f} ms |"]
+                f"{local['max']:.2f} ms |")
+            if multi_step:
+                steps = math.ceil(max(hz) / model.feature.step_s - 1e-9)
+                paths = model.n_members * (1 + SAMPLES_PER_MEMBER)  # + each member's mean path
+                floor = network_floor(model, pool, 10 * n, warmup)
+                rows += [
+                    f"| {name}: work per forecast | history of {model.feature.n_samples} "
+                    f"samples ({model.feature.history_s:g} s history + "
+                    f"{model.feature.history_fit_s:g} s line fit), then {steps} sequential "
+                    f"learned steps of {model.feature.step_s:g} s to {max(hz):g} s, each over "
+                    f"{model.n_members} members x (1 mean path + {SAMPLES_PER_MEMBER} samples) "
+                    f"= {paths} paths (p50 / steps = {1e3 * local['p50'] / steps:.0f} us) |",
+                    f"| {name}: the network alone on one step's {paths} paths (float64 weights "
+                    f"{floor['mib']:.1f} MiB), p50; x {steps} steps = the least a forecast can "
+                    f"take on this machine with this network | {floor['p50_us']:.0f} us; "
+                    f"{steps * floor['p50_us'] / 1e3:.1f} ms |"]
+            else:
+                rows.append(
+                    f"| {name}: work per forecast (direct forecaster) | history of "
+                    f"{model.feature.n_samples} samples, then one network call of "
+                    f"{model.n_members} members for all {len(model.config.horizons_s)} trained "
+                    "horizons |")
             verdicts.append(_verdict(f"{name} in process", local["p99"], TARGET_LOCAL_MS))
             if model.uses_plan:
                 rows.append(f"| {name}, served | not measured: the registered pyfunc "
                             "`uam-pinn-forecaster` takes no flight plan |")
                 continue
-            remote = served(folder, pool, hz, n, warmup)
-            rows += [
-                f"| {name}, served, one history per request, p50 / p99 / max over {n} "
-                f"(target p99 <= {TARGET_SERVED_MS:g} ms) | {remote['p50']:.2f} / "
-                f"{remote['p99']:.2f} / {remote['max']:.2f} ms |",
-                f"| {name}: ratio of served p50 to in-process p50 | "
-                f"{remote['p50'] / local['p50']:.1f}x |"]
-            verdicts.append(_verdict(f"{name} served", remote["p99"], TARGET_SERVED_MS))
+            for server, label in SERVERS.items():
+                remote = served(folder, pool, hz, n, warmup, server=server)
+                rows += [
+                    f"| {name}, served by {label}, one history per request, p50 / p99 / max "
+                    f"over {n} (target p99 <= {TARGET_SERVED_MS:g} ms) | {remote['p50']:.2f} / "
+                    f"{remote['p99']:.2f} / {remote['max']:.2f} ms |",
+                    f"| {name}: ratio of served p50 ({label}) to in-process p50 | "
+                    f"{remote['p50'] / local['p50']:.1f}x |"]
+                verdicts.append(_verdict(f"{name} served by {label}", remote["p99"],
+                                         TARGET_SERVED_MS))
     source = ("synthetic level turns" if tiny_model else
               f"{n_pool} origins (every {ORIGIN_STEP_S:g} s) of the first segments "
               f"of `{_rel(args.data)}`, cycled")
@@ -288,8 +312,10 @@ def main(argv: list[str] | None = None) -> int:
         + (" (tiny run)" if args.tiny else ""), "",
         f"One forecast: one measured history at 200 Hz ({source}), horizons "
         f"{', '.join(f'{h:g}' for h in hz)} s; sequential calls after {warmup} warm-up calls; "
-        "served: `mlflow models serve --env-manager local`, loopback HTTP, one keep-alive "
-        "connection, JSON `dataframe_split` + `params.horizons_s`.", "",
+        "served: `mlflow models serve --env-manager local` of the registered pyfunc, and "
+        "`uam-pinn serve` of the folder (our own server: orjson, no table in between), "
+        "loopback HTTP, one keep-alive connection, the same JSON `dataframe_split` + "
+        "`params.horizons_s` bodies.", "",
         "| measurement | value |", "|---|---|", *rows, "", " ".join(verdicts)]
     update_section(out, "forecast", "\n".join(lines))
     print("\n".join(lines))

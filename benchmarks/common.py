@@ -97,15 +97,32 @@ def scoring_server(model_uri: str, tracking_uri: str, log_path: Path):
     """``mlflow models serve --env-manager local`` of ``model_uri`` on a free 127.0.0.1 port
     (its output in ``log_path``); yields ``(url, session)`` once ``/ping`` answers (up to
     120 s), a keep-alive ``requests.Session``; the server's process group is stopped on exit."""
+    with _server_process(lambda port: [
+            str(Path(sys.executable).parent / "mlflow"), "models", "serve", "-m", model_uri,
+            "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port)],
+            {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}, log_path) as served:
+        yield served
+
+
+@contextlib.contextmanager
+def uam_pinn_server(model_ref: str | Path, log_path: Path):
+    """``uam-pinn serve --model model_ref`` (our own server, ``uam_pinn.serving.server``) on a
+    free 127.0.0.1 port, as :func:`scoring_server`."""
+    with _server_process(lambda port: [
+            sys.executable, "-m", "uam_pinn.serving.cli", "serve", "--model", str(model_ref),
+            "--host", "127.0.0.1", "--port", str(port)], dict(os.environ), log_path) as served:
+        yield served
+
+
+@contextlib.contextmanager
+def _server_process(command, env: dict, log_path: Path):
+    """The server ``command(port)`` on a free port: ``(url, session)`` once ``/ping`` answers."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "mlflow"), "models", "serve", "-m", model_uri,
-             "--env-manager", "local", "-h", "127.0.0.1", "-p", str(port)], stdout=log,
-            stderr=subprocess.STDOUT, start_new_session=True,
-            env={**os.environ, "MLFLOW_TRACKING_URI": tracking_uri})
+        proc = subprocess.Popen(command(port), stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
         session = requests.Session()

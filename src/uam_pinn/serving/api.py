@@ -73,3 +73,22 @@ def load_forecaster(path_or_uri: str | Path) -> Forecaster:
 
     with _model_folder(path_or_uri, "forecaster") as folder:
         return load_folder(folder)
+
+
+def load_served(path_or_uri: str | Path) -> tuple[str, Forecaster | Predictor]:
+    """``("forecaster", forecaster)`` or ``("ensemble", predictor)``: what a folder or an MLflow
+    model URI holds, picked by its config.json ``format`` (``uam-pinn serve`` serves either)."""
+    import json
+
+    from uam_pinn.models.forecaster_loading import LOADERS, load_forecaster_folder
+    from uam_pinn.models.loading import load_predictor
+    from uam_pinn.models.store import CONFIG
+
+    with _model_folder(path_or_uri, "ensemble or forecaster") as folder:
+        try:
+            fmt = json.loads((folder / CONFIG).read_text(encoding="utf-8")).get("format")
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            fmt = None  # load_predictor names what is wrong with the folder
+        if fmt in LOADERS:
+            return "forecaster", load_forecaster_folder(folder)
+        return "ensemble", load_predictor(folder)

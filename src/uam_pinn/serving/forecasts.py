@@ -133,23 +133,48 @@ def plans_from_table(frame: Any, ids: list) -> np.ndarray:
     return np.stack([values[r] for r in rows])
 
 
-def answer_frame(result, ids: list) -> pd.DataFrame:
-    """``ForecastResult`` of (N, H, 12) as the answer table (N x H rows)."""
+def parse_seed(value: Any) -> int:
+    """The seed of the sampled paths: a whole number >= 0, or a one-line ValueError."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ValueError(f"seed {value!r}: must be a whole number >= 0")
+    return value
+
+
+def answer_columns(result, ids: list) -> dict[str, np.ndarray]:
+    """``ForecastResult`` of (N, H, 12) as the answer's columns (``ANSWER_COLUMNS``, N x H rows
+    each, history-major)."""
     n, h = result.mean.shape[:2]
     parts = {"mean": result.mean, "sigma_epistemic": np.sqrt(result.epistemic_var),
              "sigma_aleatoric": np.sqrt(result.aleatoric_var),
              "sigma_combined": np.sqrt(result.total_var)}
-    out: dict[str, Any] = {HISTORY: np.repeat(np.asarray(ids, dtype=object), h),
-                           "horizon_s": np.tile(np.asarray(result.horizons_s, float), n)}
+    out: dict[str, np.ndarray] = {HISTORY: np.repeat(np.asarray(ids, dtype=object), h),
+                                  "horizon_s": np.tile(np.asarray(result.horizons_s, float), n)}
     for j, s in enumerate(STATES):
         for kind in OUTPUT_KINDS:
             out[f"{s}_{kind}"] = parts[kind][:, :, j].reshape(-1)
-    frame = pd.DataFrame(out, columns=list(ANSWER_COLUMNS))
+    return out
+
+
+def answer_frame(result, ids: list) -> pd.DataFrame:
+    """``ForecastResult`` of (N, H, 12) as the answer table (N x H rows)."""
+    frame = pd.DataFrame(answer_columns(result, ids), columns=list(ANSWER_COLUMNS))
     if all(isinstance(k, (int, np.integer)) for k in ids):
         frame[HISTORY] = frame[HISTORY].astype(np.int64)
     else:
         frame[HISTORY] = frame[HISTORY].astype(str)
     return frame
+
+
+def answer_records(result, ids: list) -> list[dict[str, Any]]:
+    """The rows of ``answer_frame(result, ids)`` as JSON-ready dicts (Python numbers; the
+    ``history`` ids as ints when all are whole numbers, else as text), without building the
+    table: the ``uam-pinn serve`` answer, as MLflow's scoring server writes the pyfunc's."""
+    cols = answer_columns(result, ids)
+    whole = all(isinstance(k, (int, np.integer)) for k in ids)
+    cols[HISTORY] = np.asarray([int(k) if whole else str(k) for k in cols[HISTORY]],
+                               dtype=object)
+    names = list(ANSWER_COLUMNS)
+    return [dict(zip(names, row)) for row in zip(*(cols[c].tolist() for c in names))]
 
 
 def log_forecaster(run_id: str, tracking_uri: str, model_dir: Path, example: pd.DataFrame

@@ -30,9 +30,7 @@ class ForecasterModel(mlflow.pyfunc.PythonModel):
         params = params or {}
         try:
             hz = forecasts.parse_horizons(params.get("horizons_s", forecasts.DEFAULT_HORIZONS_S))
-            seed = params.get("seed", 0)
-            if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-                raise ValueError(f"seed {seed!r}: must be a whole number >= 0")
+            seed = forecasts.parse_seed(params.get("seed", 0))
             hist, ids = forecasts.histories_from_table(model_input, self.model.feature.n_samples,
                                                        self.model.feature.dt_s)
             result = self.model.forecast(hist, hz, seed=seed)
