@@ -158,6 +158,9 @@ def forecast_request(body: bytes, content_type: str | None, allow_extra_columns:
 class _Handler(BaseHTTPRequestHandler):
     server: "ScoringServer"
     protocol_version = "HTTP/1.1"
+    # TCP_NODELAY: an answer goes out at once, not after the client's delayed ACK (~40 ms on
+    # Linux when headers and body leave in two writes)
+    disable_nagle_algorithm = True
 
     def log_message(self, fmt: str, *args: Any) -> None:  # one line per request on stderr
         if not self.server.quiet:
