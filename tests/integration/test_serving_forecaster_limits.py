@@ -1,8 +1,9 @@
 """``uam-pinn serve`` with a forecaster folder (``uam_pinn.serving.server``): the answer is the
 forecaster's own forecast, row for row as the pyfunc model answers; every bad request gets
-exactly HTTP 400 with the reason. The real server runs on 127.0.0.1 (in a thread, and once as
-the real CLI); the models are small untrained direct and multi-step forecasters saved through
-the real writers. Expected numbers come from ``forecast`` on the same model object."""
+exactly HTTP 400 with the reason; a plan model takes its flight plans in the request. The real
+server runs on 127.0.0.1 (in a thread, and once as the real CLI); the models are small
+untrained direct and multi-step forecasters saved through the real writers. Expected numbers
+come from ``forecast`` on the same model object."""
 
 from __future__ import annotations
 
@@ -21,8 +22,9 @@ import pytest
 import requests
 from test_direct_forecaster import random_direct
 from test_forecaster import random_forecaster, turning_history
+from test_forecaster_plan import plan_of
 
-from uam_pinn.data.schema import STATES
+from uam_pinn.data.schema import PLAN, STATES
 from uam_pinn.serving import forecasts
 from uam_pinn.serving.api import load_served
 
@@ -215,3 +217,63 @@ def test_load_served_tells_the_kinds_apart(tmp_path, direct_dir) -> None:
     assert load_served(direct_dir)[0] == "forecaster"
     with pytest.raises(ValueError, match="config"):
         load_served(tmp_path)  # a folder with no model in it: the ensemble loader's error
+
+
+@pytest.fixture(scope="module")
+def served_plan(tmp_path_factory):
+    """``uam-pinn serve``'s server on an untrained direct plan model."""
+    from uam_pinn.models.direct import save_direct
+
+    folder = save_direct(tmp_path_factory.mktemp("direct_plan") / "m", random_direct(plan=True))
+    server, url, model = _start(folder)
+    yield url, model
+    server.shutdown()
+    server.server_close()
+
+
+def _plan_split(plans: np.ndarray, names: list | None = None) -> dict:
+    frames = [pd.DataFrame(p, columns=list(PLAN)) for p in plans]
+    if names is not None:
+        frames = [f.assign(history=n) for f, n in zip(frames, names)]
+    return split(pd.concat(frames))
+
+
+PLANS = plan_of(HIST, 8.0, seed=2)
+
+
+def test_a_plan_model_answers_with_the_plans_of_named_histories(served_plan) -> None:
+    url, model = served_plan
+    frame = pd.concat([pd.DataFrame(h, columns=list(STATES)).assign(history=name)
+                       for name, h in zip(["b", "a"], HIST)])
+    body = {**split(frame), "plan": _plan_split(PLANS, ["b", "a"])}
+    resp = post(url, body, {"horizons_s": HZ})
+    assert resp.status_code == 200, resp.text
+    _check_rows(resp.json()["predictions"], model.forecast(HIST, HZ, flight_plan=PLANS),
+                ["b", "a"])
+    # the plans are matched to the histories by name, not by order
+    swapped = {**split(frame), "plan": _plan_split(PLANS[::-1], ["a", "b"])}
+    assert post(url, swapped, {"horizons_s": HZ}).json() == resp.json()
+
+
+PLAN_BAD = {
+    "no_plan": (None, "trained with the flight plan"),
+    "plan_not_a_table": ([1, 2], "plan must be a json object"),
+    "plan_missing_column": (split(pd.DataFrame(PLANS[0], columns=list(PLAN)).drop(
+        columns="ref_psi")), "missing ref_psi"),
+    "plan_of_another_history": (_plan_split(PLANS[:1], ["zz"]), "no rows for history 0"),
+}
+
+
+@pytest.mark.parametrize("name", list(PLAN_BAD))
+def test_bad_plan_is_exactly_400_with_the_reason(served_plan, name) -> None:
+    plan, needle = PLAN_BAD[name]
+    body = split(ONE) if plan is None else {**split(ONE), "plan": plan}
+    resp = post(served_plan[0], body, {"horizons_s": HZ})
+    assert resp.status_code == 400, (resp.status_code, resp.text[:500])
+    message = resp.json()["message"]
+    assert len(message.splitlines()) == 1 and needle in message.lower(), message
+
+
+def test_a_plan_to_a_model_without_plan_input_is_400(served) -> None:
+    resp = post(served[0], {**split(ONE), "plan": _plan_split(PLANS[:1])}, {"horizons_s": HZ})
+    assert resp.status_code == 400 and "without the flight plan" in resp.json()["message"]

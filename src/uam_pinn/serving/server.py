@@ -15,6 +15,9 @@ application/json``; ``{"dataframe_split": {"columns": [...], "data": [[...], ...
   request table and the answer rows of ``uam_pinn.serving.forecasts`` (histories at 200 Hz, a
   row per history and horizon), the horizons (s) and the seed as ``"params": {"horizons_s":
   [1, 5, 10], "seed": 0}`` (both optional: 1, 5 and 10 s, seed 0), as in the pyfunc model.
+  A plan model (which the pyfunc cannot serve) takes its flight plans as ``"plan":
+  {"dataframe_split": ...}`` (the plan table of ``forecasts``: ref_x ... ref_psi at 200 Hz
+  from each history's last sample on, optionally with the ``history`` column).
 
 ``GET /ping`` answers 200. The body is read with orjson (the standard library's parser reads
 what it refuses: NaN literals, and names the error), a forecaster's answer written without a
@@ -132,9 +135,10 @@ FORECAST_COLUMNS = (*STATES, forecasts.HISTORY, forecasts.TIME)
 
 
 def forecast_request(body: bytes, content_type: str | None, allow_extra_columns: bool = False
-                     ) -> tuple[pd.DataFrame, list[float], int]:
-    """A forecast request's history table, horizons (s) and seed, or :class:`RequestError`
-    (400); the table is checked by ``forecasts.histories_from_table`` after."""
+                     ) -> tuple[pd.DataFrame, list[float], int, pd.DataFrame | None]:
+    """A forecast request's history table, horizons (s), seed and flight-plan table (None
+    without ``"plan"``), or :class:`RequestError` (400); the tables are checked by
+    ``forecasts.histories_from_table`` and ``forecasts.plans_from_table`` after."""
     obj = parse_payload(body, content_type)
     params = obj.get("params", {})
     if not isinstance(params, dict):
@@ -152,7 +156,16 @@ def forecast_request(body: bytes, content_type: str | None, allow_extra_columns:
     frame = table_from_payload(obj)
     if allow_extra_columns:
         frame = frame[[c for c in frame.columns if c in FORECAST_COLUMNS]]
-    return frame, hz, seed
+    plan = None
+    if "plan" in obj:
+        form = obj["plan"]
+        if not isinstance(form, dict) or len(form.keys() & {"dataframe_split",
+                                                             "dataframe_records"}) != 1:
+            raise RequestError(400, "plan must be a JSON object with exactly one of "
+                                    "dataframe_split or dataframe_records (ref_x ... ref_psi "
+                                    "at 200 Hz from each history's last sample on)")
+        plan = table_from_payload(form)
+    return frame, hz, seed, plan
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -236,13 +249,22 @@ class _Handler(BaseHTTPRequestHandler):
     def _forecast(self, body: bytes) -> None:
         model = self.server.model
         try:
-            frame, hz, seed = forecast_request(body, self.headers.get("Content-Type"),
-                                               self.server.allow_extra_columns)
+            frame, hz, seed, plan_frame = forecast_request(
+                body, self.headers.get("Content-Type"), self.server.allow_extra_columns)
+            if model.uses_plan and plan_frame is None:
+                raise RequestError(400, "this forecaster was trained with the flight plan: give "
+                                        '"plan": {"dataframe_split": ...} (ref_x ... ref_psi at '
+                                        "200 Hz from each history's last sample on)")
+            if plan_frame is not None and not model.uses_plan:
+                raise RequestError(400, "this forecaster was trained without the flight plan; "
+                                        'leave "plan" out')
             try:
                 hist, ids = forecasts.histories_from_table(frame, model.feature.n_samples,
                                                            model.feature.dt_s)
+                plan = (None if plan_frame is None else
+                        forecasts.plans_from_table(plan_frame, ids))
                 with self.server.model_lock:
-                    result = model.forecast(hist, hz, seed=seed)
+                    result = model.forecast(hist, hz, flight_plan=plan, seed=seed)
             except ValueError as err:
                 raise RequestError(400, f"{err}{_extra_hint(err)}") from None
         except RequestError as err:
