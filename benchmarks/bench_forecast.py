@@ -14,8 +14,8 @@ for a model without plan input, the same histories as single-history requests on
 keep-alive connection, end to end, target p99 <= 20 ms, to two servers: the registered pyfunc
 model ``uam-pinn-forecaster`` (logged into a throw-away SQLite MLflow DB, served by ``mlflow
 models serve --env-manager local``) and ``uam-pinn serve`` of the folder (our own server,
-``uam_pinn.serving.server``). The pyfunc takes no flight plan, so a plan model is timed in
-process only. A direct forecaster's folder (``benchmarks/direct_forecast.py --save-dir``) is
+``uam_pinn.serving.server``). The pyfunc takes no flight plan, so a plan model is served by
+``uam-pinn serve`` only (its plan in the request's ``"plan"`` table). A direct forecaster's folder (``benchmarks/direct_forecast.py --save-dir``) is
 timed the same way.
 
 ``--tiny``: an untrained forecaster of the default architecture on synthetic histories (or the
@@ -76,10 +76,15 @@ def protocol_horizons() -> list[float]:
 def split_histories(path: Path, model: fcm.Forecaster, horizons_s: list[float]) -> list[tuple]:
     """Up to ``POOL`` (history (T, 12), plan (P, 7) or None) from the first segments of a
     split: T = the model's window at 200 Hz ending at an origin every ``ORIGIN_STEP_S``; a plan
-    model's plan from the origin to the longest horizon plus its longest lookahead, held flat
-    past the segment's end (as ``evaluation.forecasts.origin_set``)."""
+    model's plan from the origin on, as far as the model reads it (a multi-step model: the
+    longest horizon plus its longest lookahead; a direct model: its longest lookahead from the
+    origin), held flat past the segment's end (as ``evaluation.forecasts.origin_set``)."""
     f, dt = model.feature, model.feature.dt_s
-    n_plan = (round(max(horizons_s) / dt) + int(f.plan_offsets.max()) + 1) if model.uses_plan else 0
+    n_plan = 0
+    if model.uses_plan:
+        n_plan = int(f.plan_offsets.max()) + 1
+        if isinstance(model, fcm.Forecaster):  # each step reads the plan ahead of itself
+            n_plan += round(max(horizons_s) / dt)
     cols = ["segment_id", *STATES, *(PLAN if model.uses_plan else ())]
     parquet, out = pq.ParquetFile(path), []
     for g in range(parquet.num_row_groups):
@@ -177,10 +182,16 @@ def served(model_dir: Path, pool: list, horizons_s: list[float], n: int, warmup:
     """p50 / p99 / max (ms) of ``n`` sequential single-history requests, end to end, on one
     keep-alive connection: ``server="mlflow"``: ``models:/uam-pinn-forecaster@champion`` behind
     ``mlflow models serve`` (the folder logged and registered in a throw-away SQLite DB);
-    ``server="uam-pinn"``: the folder behind ``uam-pinn serve``. The same JSON bodies."""
-    bodies = [json.dumps({"dataframe_split": {"columns": list(STATES),
-                                              "data": pool[i % len(pool)][0].tolist()},
-                          "params": {"horizons_s": horizons_s}}) for i in range(n)]
+    ``server="uam-pinn"``: the folder behind ``uam-pinn serve``. The same JSON bodies (with
+    the flight plan as ``"plan"`` for a plan model: ``uam-pinn serve`` only)."""
+    def body(hist: np.ndarray, plan: np.ndarray | None) -> str:
+        obj = {"dataframe_split": {"columns": list(STATES), "data": hist.tolist()},
+               "params": {"horizons_s": horizons_s}}
+        if plan is not None:  # a plan model (uam-pinn serve only)
+            obj["plan"] = {"dataframe_split": {"columns": list(PLAN), "data": plan.tolist()}}
+        return json.dumps(obj)
+
+    bodies = [body(*pool[i % len(pool)]) for i in range(n)]
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "serve.log"
         if server == "uam-pinn":
@@ -290,10 +301,11 @@ def main(argv: list[str] | None = None) -> int:
                     "horizons |")
             verdicts.append(_verdict(f"{name} in process", local["p99"], TARGET_LOCAL_MS))
             if model.uses_plan:
-                rows.append(f"| {name}, served | not measured: the registered pyfunc "
-                            "`uam-pinn-forecaster` takes no flight plan |")
-                continue
+                rows.append(f"| {name}, served by `mlflow models serve` | not measured: the "
+                            "registered pyfunc `uam-pinn-forecaster` takes no flight plan |")
             for server, label in SERVERS.items():
+                if model.uses_plan and server == "mlflow":
+                    continue
                 remote = served(folder, pool, hz, n, warmup, server=server)
                 rows += [
                     f"| {name}, served by {label}, one history per request, p50 / p99 / max "
