@@ -139,6 +139,53 @@ def test_served_answer_matches_the_local_forecast(served) -> None:
             ).all()
 
 
+def test_uam_pinn_serve_of_the_uri_answers_as_mlflows_server(served, subprocess_env) -> None:
+    """``uam-pinn serve --model models:/uam-pinn-forecaster@champion``: the same rows for the
+    same request as MLflow's scoring server, and the same 400 reason for a bad history."""
+    import os
+    import signal
+    import socket
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = served["tmp"] / "uam-pinn-serve.log"
+    with log.open("wb") as fh:
+        proc = subprocess.Popen(
+            [str(VENV_BIN / "uam-pinn"), "serve", "--model", URI, "--host", "127.0.0.1",
+             "--port", str(port)], cwd=served["tmp"], stdout=fh, stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=subprocess_env(MLFLOW_TRACKING_URI=served["uri"], OMP_NUM_THREADS="1"))
+    ours = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                if requests.get(f"{ours}/ping", timeout=2).status_code == 200:
+                    break
+            except requests.RequestException:
+                pass
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+            time.sleep(0.3)
+        request = _request(_table(HIST), horizons_s=[0.5, 2.0, 3.3], seed=4)
+        a, b = _post(served["url"], request), _post(ours, request)
+        assert a.status_code == b.status_code == 200, (a.text[:300], b.text[:300])
+        got, want = pd.DataFrame(b.json()["predictions"]), pd.DataFrame(a.json()["predictions"])
+        assert list(got.columns) == list(want.columns)
+        assert got[["history", "horizon_s"]].equals(want[["history", "horizon_s"]])
+        np.testing.assert_allclose(got.iloc[:, 2:].to_numpy(float),
+                                   want.iloc[:, 2:].to_numpy(float), rtol=1e-12, atol=0)
+        short = _request(_table(HIST).groupby("history").head(50))
+        a, b = _post(served["url"], short), _post(ours, short)
+        assert a.status_code == b.status_code == 400
+        assert b.json()["message"] in a.json()["message"]  # MLflow prefixes the data
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+    assert f"serving {URI} (forecaster)" in log.read_text()
+
+
 def test_default_horizons_are_1_5_10_s(served) -> None:
     resp = _post(served["url"], _request(_table(HIST[:1], ids=("only",))))
     assert resp.status_code == 200, resp.text
