@@ -7,7 +7,6 @@ kinematics, never from a previous run of the simulator.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from uam_pinn.data.schema import REFERENCES
 from uam_pinn.sim.config import DatasetConfig, SensorNoiseConfig

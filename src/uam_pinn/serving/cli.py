@@ -278,7 +278,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="plan model only: ref_* table at 200 Hz from each history's last sample")
     s = sub.add_parser("serve", help="HTTP scoring server with request limits "
                        "(uam_pinn.serving.server)")
-    s.add_argument("--model", required=True, help="model folder or MLflow URI")
+    s.add_argument("--model", required=True, help="an ensemble or a forecaster (multi-step or "
+                   "direct): model folder or MLflow URI")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=5001)
     s.add_argument("--max-request-bytes", type=int, default=None,
