@@ -192,13 +192,18 @@ def markdown(summary: dict) -> str:
     for name, st in summary["latency_ms"].items():
         lines.append(f"| {name} | {st['n']} | {st['p50']:.3g} | {st['p99']:.3g} | "
                      f"{st['max']:.3g} |")
-    lines += ["", "Served (target p99 <= 20 ms): the model without the plan behind `mlflow models "
-              "serve --env-manager local` (as `benchmarks/bench_forecast.py` serves it: loopback "
-              "HTTP, one keep-alive connection, one history per request).", "",
-              "| model | calls | p50 (ms) | p99 (ms) | max (ms) |", "|---|---|---|---|---|"]
-    for name, st in summary["served_latency_ms"].items():
-        lines.append(f"| {name} | {st['n']} | {st['p50']:.3g} | {st['p99']:.3g} | "
-                     f"{st['max']:.3g} |")
+    lines += ["", "Served (target p99 <= 20 ms), as `benchmarks/bench_forecast.py` serves it "
+              "(loopback HTTP, one keep-alive connection, one history per request, the same "
+              "bodies): behind `mlflow models serve --env-manager local` (the registered "
+              "pyfunc: the models without the plan) and behind `uam-pinn serve` (every model; "
+              "a plan model's plan in the request).", "",
+              "| model | server | calls | p50 (ms) | p99 (ms) | max (ms) |",
+              "|---|---|---|---|---|---|"]
+    for key, server in (("served_latency_ms", "mlflow models serve"),
+                        ("served_ours_latency_ms", "uam-pinn serve")):
+        for name, st in (summary.get(key) or {}).items():
+            lines.append(f"| {name} | `{server}` | {st['n']} | {st['p50']:.3g} | "
+                         f"{st['p99']:.3g} | {st['max']:.3g} |")
     lines += ["", "## Targets, seeds pooled", "",
               "The rules of `forecast_seeds.py` (a target a trained model meets needs 3 seeds).",
               "", "| model | target | verdict | why |", "|---|---|---|---|"]
@@ -318,22 +323,24 @@ def main(argv: list[str] | None = None) -> int:
                                trained=tuple(names))
     claims = [c for c in full["splits"]["test"]["claims"] if c["model"] in names]
     pool = split_histories(paths["test"], next(iter(models[0].values())), hs)
-    latency, latency_served = {}, {}
+    latency, latency_served, latency_ours = {}, {}, {}
+    pools = {}
     for name, model in [*models[0].items(), *pipeline.items()]:
-        own = split_histories(paths["test"], model, hs) if model.uses_plan else pool
+        own = pools[name] = split_histories(paths["test"], model, hs) if model.uses_plan else pool
         n = 40 if args.tiny else LATENCY_CALLS[name]
         latency[name] = {"n": n, **in_process(model, own, hs, n, warmup=20)}
     with tempfile.TemporaryDirectory() as tmp:
         keep = args.save_dir or Path(tmp)
-        for name, model in models[0].items():
-            save_direct(keep / name, model)
-        # served: the registry serves only a model without the plan (as the pipeline's)
-        served_dirs = {"direct": keep / "direct"} if "direct" in models[0] else {}
+        folders = {name: save_direct(keep / name, model) for name, model in models[0].items()}
         if "forecaster" in pipeline:
-            served_dirs["forecaster"] = args.models_dir / "forecaster"
-        for name, folder in served_dirs.items():
+            folders["forecaster"] = args.models_dir / "forecaster"
+        for name, folder in folders.items():
             n = 20 if args.tiny else LATENCY_CALLS[name]
-            latency_served[name] = {"n": n, **served(folder, pool, hs, n, warmup=20)}
+            # MLflow's scoring server serves the registered pyfunc, which takes no plan
+            if name != "direct_plan":
+                latency_served[name] = {"n": n, **served(folder, pool, hs, n, warmup=20)}
+            latency_ours[name] = {"n": n, **served(folder, pools[name], hs, n, warmup=20,
+                                                   server="uam-pinn")}
     summary = {
         "horizons_s": hs, "n_seeds": len(seeds), "train_seeds": seeds, "tiny": args.tiny,
         "settings": settings_text,
@@ -357,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
                                      d["median_ci"]["hi"]] for h in hs] for name in names},
         "latency_ms": latency,
         "served_latency_ms": latency_served,
+        "served_ours_latency_ms": latency_ours,
         "targets": targets(pooled, hs, settings, len(seeds), models=tuple(names),
                            plan_models=("direct_plan",)),
         "provenance": provenance(args.data_dir, ("train", "val", "test", "ood"), t0),

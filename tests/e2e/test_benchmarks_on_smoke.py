@@ -131,7 +131,8 @@ def test_forecast_seeds_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path)
 def test_direct_forecast_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path: Path) -> None:
     """benchmarks/direct_forecast.py trains both direct models on the smoke pipeline's data,
     scores them by the protocol beside the pipeline's multi-step forecasters (whose medians on
-    the same origins are the forecast stage's), and measures one forecast's latency of each."""
+    the same origins are the forecast stage's), and measures one forecast's latency of each, in
+    process and behind both servers."""
     _ok(smoke["repro"])
     root = smoke["frozen"]
     script = Path(__file__).resolve().parents[2] / "benchmarks" / "direct_forecast.py"
@@ -156,8 +157,13 @@ def test_direct_forecast_tiny_on_the_smoke_data(smoke: dict[str, Any], tmp_path:
     assert {c["other"] for c in doc["claims"] if c["model"] == "direct_plan"} == {
         "constant_velocity", "imm", "plan_following"}
     assert all(t["verdict"] != "holds" for t in doc["targets"])  # one seed never holds
+    # served: both servers for the models without the plan, only ours for the plan model
+    assert set(doc["served_latency_ms"]) == {"direct", "forecaster"}
+    assert set(doc["served_ours_latency_ms"]) == {"direct", "direct_plan", "forecaster"}
+    assert all(st["p99"] > 0 for st in doc["served_ours_latency_ms"].values())
     md = (tmp_path / "extra_direct_forecast.md").read_text()
     assert "## Latency of one forecast, in process" in md and "| direct_plan |" in md
+    assert "| direct_plan | `uam-pinn serve` |" in md
     bad = subprocess.run([sys.executable, str(script), "--models", "x", "--out-dir",
                           str(tmp_path / "x")], capture_output=True, text=True)
     assert bad.returncode == 2 and "--models x: allowed direct, direct_plan" in bad.stderr

@@ -480,6 +480,7 @@ def _direct_doc() -> dict[str, Any]:
     doc["latency_ms"] = {"direct": {"n": 300, "p50": 1.23, "p99": 1.4},
                          "forecaster": {"n": 100, "p50": 121.0, "p99": 171.0}}
     doc["served_latency_ms"] = {"direct": {"n": 300, "p50": 19.9, "p99": 33.0}}
+    doc["served_ours_latency_ms"] = {"direct_plan": {"n": 300, "p50": 18.2, "p99": 23.0}}
     return doc
 
 
@@ -491,7 +492,8 @@ def test_direct_forecast_section_shows_medians_latency_and_targets(tmp_path: Pat
     assert "### The direct forecaster (a study, not in `dvc repro`), 3 training seeds" in flat
     assert "| direct | 0.1 [0.09, 0.11] | 7.2 [6.3, 8] |" in flat
     assert "| direct | in process | 300 | 1.23 | 1.4 |" in flat
-    assert "| direct | served | 300 | 19.9 | 33 |" in flat
+    assert "| direct | served (mlflow models serve) | 300 | 19.9 | 33 |" in flat
+    assert "| direct_plan | served (uam-pinn serve) | 300 | 18.2 | 23 |" in flat
     assert "| forecaster | in process | 100 | 121 | 171 |" in flat
     assert "Targets: 1 hold, 2 do not hold, 0 inconclusive." in flat
     assert "NOT the test data" not in flat and "commit def5678" in flat

@@ -398,7 +398,9 @@ def _direct_forecast(m: dict) -> list[str]:
     same = bool(data) and data.startswith(test_md5)
     medians, counts, targets = _pooled_and_targets(doc)
     lat = []
-    for kind, where in (("latency_ms", "in process"), ("served_latency_ms", "served")):
+    for kind, where in (("latency_ms", "in process"),
+                        ("served_latency_ms", "served (mlflow models serve)"),
+                        ("served_ours_latency_ms", "served (uam-pinn serve)")):
         for name, st in (doc.get(kind) or {}).items():
             lat.append([name, where, st.get("n"), fmt(st.get("p50")), fmt(st.get("p99"))])
     return [f"### The direct forecaster (a study, not in `dvc repro`), {doc.get('n_seeds')} "
