@@ -145,7 +145,8 @@ def test_uam_pinn_serve_of_the_uri_answers_as_mlflows_server(served, subprocess_
     import os
     import signal
     import socket
-    import time
+
+    from pipeline import wait_until_up
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -159,15 +160,7 @@ def test_uam_pinn_serve_of_the_uri_answers_as_mlflows_server(served, subprocess_
             env=subprocess_env(MLFLOW_TRACKING_URI=served["uri"], OMP_NUM_THREADS="1"))
     ours = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                if requests.get(f"{ours}/ping", timeout=2).status_code == 200:
-                    break
-            except requests.RequestException:
-                pass
-            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
-            time.sleep(0.3)
+        wait_until_up(f"{ours}/ping", proc, 90)
         request = _request(_table(HIST), horizons_s=[0.5, 2.0, 3.3], seed=4)
         a, b = _post(served["url"], request), _post(ours, request)
         assert a.status_code == b.status_code == 200, (a.text[:300], b.text[:300])

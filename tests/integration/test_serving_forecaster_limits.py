@@ -13,13 +13,13 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import requests
+from pipeline import wait_until_up
 from test_direct_forecaster import random_direct
 from test_forecaster import random_forecaster, turning_history
 from test_forecaster_plan import plan_of
@@ -190,14 +190,7 @@ def test_the_cli_serves_a_multi_step_forecaster_folder(tmp_path) -> None:
                             stderr=subprocess.PIPE, text=True)
     try:
         url = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if requests.get(f"{url}/ping", timeout=2).status_code == 200:
-                    break
-            except requests.ConnectionError:
-                assert proc.poll() is None, proc.stderr.read()
-                time.sleep(0.2)
+        wait_until_up(f"{url}/ping", proc, 60)
         hist = turning_history(1, seconds=2.0, seed=9)
         resp = post(url, split(pd.DataFrame(hist[0], columns=list(STATES))), {"horizons_s": HZ})
         assert resp.status_code == 200, resp.text
