@@ -30,6 +30,20 @@ plots:  # `dvc plots show` / `dvc plots diff`: one line per model (wide files), 
       title: Forecaster with the flight plan, multi-step NLL per epoch
       x_label: epoch
       y_label: NLL per step
+  - direct_loss:
+      x: epoch
+      y:
+        reports/plots/direct_loss.csv: [train_nll, val_nll]
+      title: Direct forecaster (no plan) NLL per epoch, every horizon at once
+      x_label: epoch
+      y_label: NLL per horizon and state
+  - direct_plan_loss:
+      x: epoch
+      y:
+        reports/plots/direct_plan_loss.csv: [train_nll, val_nll]
+      title: Direct forecaster with the flight plan, NLL per epoch, every horizon at once
+      x_label: epoch
+      y_label: NLL per horizon and state
   - calibration:
       template: models
       x: nominal
@@ -50,7 +64,7 @@ plots:  # `dvc plots show` / `dvc plots diff`: one line per model (wide files), 
       template: models_log_xy
       x: horizon_s
       y:
-        reports/plots/forecast_error_vs_horizon.csv: [constant_velocity, constant_acceleration, constant_turn, imm, plan_following, forecaster, forecaster_recal, forecaster_plan, forecaster_plan_recal, pinn, physics_free, standard_nn, gmr, persistence]
+        reports/plots/forecast_error_vs_horizon.csv: [constant_velocity, constant_acceleration, constant_turn, imm, plan_following, forecaster, forecaster_recal, forecaster_plan, forecaster_plan_recal, direct, direct_recal, direct_plan, direct_plan_recal, pinn, physics_free, standard_nn, gmr, persistence]
       title: Forecast protocol, test split - median 3-D position error vs the truth (log axes)
       x_label: horizon (s)
       y_label: median 3-D position error (ft)
@@ -58,7 +72,7 @@ plots:  # `dvc plots show` / `dvc plots diff`: one line per model (wide files), 
       template: models_log_xy
       x: horizon_s
       y:
-        reports/plots/forecast_error_vs_horizon_ood.csv: [constant_velocity, constant_acceleration, constant_turn, imm, plan_following, forecaster, forecaster_recal, forecaster_plan, forecaster_plan_recal, pinn, physics_free, standard_nn, gmr, persistence]
+        reports/plots/forecast_error_vs_horizon_ood.csv: [constant_velocity, constant_acceleration, constant_turn, imm, plan_following, forecaster, forecaster_recal, forecaster_plan, forecaster_plan_recal, direct, direct_recal, direct_plan, direct_plan_recal, pinn, physics_free, standard_nn, gmr, persistence]
       title: Forecast protocol, OOD split - median 3-D position error vs the truth (log axes)
       x_label: horizon (s)
       y_label: median 3-D position error (ft)
@@ -498,6 +512,57 @@ stages:
     metrics:
       - reports/headline/train_forecaster_plan.json:
           cache: false
+  train_direct:
+    cmd: python stages/train_direct.py --params params.yaml --data-dir data/processed --models-dir models --reports-dir reports
+    deps:
+      - stages/train_direct.py
+      - src/uam_pinn/training/direct.py
+      - src/uam_pinn/training/forecaster.py
+      - src/uam_pinn/training/options.py
+      - src/uam_pinn/models/config.py
+      - src/uam_pinn/models/direct.py
+      - src/uam_pinn/models/ensemble.py
+      - src/uam_pinn/models/forecaster.py
+      - src/uam_pinn/models/kinematic.py
+      - src/uam_pinn/models/options.py
+      - src/uam_pinn/models/pinn.py
+      - src/uam_pinn/models/store.py
+      - src/uam_pinn/models/target.py
+      - src/uam_pinn/physics
+      - src/uam_pinn/data/options.py
+      - src/uam_pinn/data/pairs.py
+      - src/uam_pinn/data/schema.py
+      - src/uam_pinn/data/validate.py
+      - src/uam_pinn/sim/vehicle.py
+      - src/uam_pinn/sim/rotor.py
+      - src/uam_pinn/pipeline/direct_config.py
+      - src/uam_pinn/pipeline/forecaster_config.py
+      - src/uam_pinn/pipeline/executors.py
+      - src/uam_pinn/pipeline/params.py
+      - src/uam_pinn/pipeline/stage.py
+      - src/uam_pinn/pipeline/lockfile.py
+      - src/uam_pinn/pipeline/headline.py
+      - src/uam_pinn/errors.py
+      - src/uam_pinn/io.py
+      - data/processed/train.parquet
+      - data/processed/val.parquet
+    params:
+      - base
+      - forecaster
+      - direct
+      - forecast.horizons_s
+    outs:
+      - models/direct
+      - models/direct_plan
+      - reports/metrics/train_direct.json:
+          cache: false
+      - reports/plots/direct_loss.csv:
+          cache: false
+      - reports/plots/direct_plan_loss.csv:
+          cache: false
+    metrics:
+      - reports/headline/train_direct.json:
+          cache: false
   evaluate:
     cmd: python stages/evaluate.py --params params.yaml --data-dir data/processed --models-dir models --out-dir reports
     deps:
@@ -645,6 +710,8 @@ stages:
       - models/baselines/constant_velocity
       - models/forecaster
       - models/forecaster_plan
+      - models/direct
+      - models/direct_plan
     params:
       - base
       - forecast

@@ -146,6 +146,23 @@ forecaster_plan:            # the plan model (stage train_forecaster_plan): the 
   noise_injection: true     # forecaster.noise's sigmas on the plan model's training inputs (kept:
                             # without it the plan model loses at 15 s on validation, docs/design.md)
 
+direct:                     # the direct forecasters (stage train_direct: direct, direct_plan): the forecaster's
+                            # own-frame history above, every forecast.horizons_s predicted in one network call
+                            # (multi-step: 150 chained calls to 15 s); optimiser, batch, schedule, patience and
+                            # noise sigmas are forecaster's (docs/design.md "The direct forecaster")
+  members: 10
+  hidden: [256, 256]
+  epochs: 10                # early stopping on validation (forecaster.patience)
+  origins_stride_s: 0.3     # a training sample every 0.3 s of each training segment. The study's choice
+                            # on validation, 0.1 s and 20 epochs, trains ~2 x 120 s; these two cuts for the
+                            # 30-minute repro cost little there (docs/design.md "The direct forecaster")
+  noise_injection: false    # sensor-scale noise on direct's training inputs
+  plan_lookahead_s: [0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 12.5, 15.0]   # direct_plan: plan points
+                            # it sees, seconds after the origin (every forecast horizon among them)
+  plan_prior: blend         # cv | plan | blend: direct_plan's position is learned over cv + w_h (plan - cv)
+  plan_from_s: 5.0          # blend: w_h = 1 (the plan itself) from this horizon on, least squares below it
+  plan_noise_injection: true   # sensor-scale noise on direct_plan's training inputs
+
 forecast:                   # the forecast protocol (docs/design.md), every model and baseline vs the truth
   origin_step_s: 2.0        # a forecast origin every 2 s of each test / OOD segment (0.5 s: the two
                             # 50-member 5 ms ensembles alone took ~21 min to roll out; see README) ...

@@ -9,9 +9,12 @@ The multi-step forecaster chains 150 learned 0.1 s steps to reach 15 s: one fore
 sequential calls of a 10-member network over 50 paths, and its p99 latency cannot reach 5 ms
 on 2 cores (docs/design.md). The direct forecaster reads the same own-frame 1.8 s history (and,
 ``direct_plan``, the flight plan at ``--lookahead`` seconds after the origin) and predicts
-every horizon in one call. Each direct model is trained with the same data, optimiser and
-early stopping as its multi-step counterpart (``forecaster_config`` of params.yaml, with
-``--members``, ``--hidden``, ``--epochs``, ``--lr`` and ``--stride`` where given), and scored
+every horizon in one call. Each direct model is trained as the pipeline's stage
+``train_direct`` trains it (``pipeline.direct_config`` of params.yaml: the ``direct`` section,
+the multi-step forecaster's history, optimiser and early stopping), with this script's
+``--hidden``, ``--epochs``, ``--stride``, ``--lookahead``, ``--plan-prior`` and ``--plan-from``
+(defaults: the settings chosen on validation, ``--stride 0.1 --epochs 20``, where the
+pipeline's defaults are 0.3 s and 10 epochs for the 30-minute budget) and ``--members``, ``--lr`` where given, and scored
 exactly as the forecast stage scores a forecaster: the same origins, the IMM and the
 baselines' spreads fitted on validation, a variance recalibration fitted on validation.
 
@@ -54,8 +57,8 @@ from uam_pinn import io
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.models.direct import save_direct
 from uam_pinn.models.forecaster import load_forecaster
+from uam_pinn.pipeline.direct_config import DIRECT_MODELS, direct_config
 from uam_pinn.pipeline.forecast_config import forecast_settings
-from uam_pinn.pipeline.forecaster_config import forecaster_config
 from uam_pinn.pipeline.params import load_params
 from uam_pinn.reporting import forecast as fc_report
 from uam_pinn.training.direct import train_direct
@@ -80,13 +83,14 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def direct_configs(params, args) -> dict:
-    """The training config of each direct model: its multi-step counterpart's, with the
-    overrides of the command line; ``direct_plan`` fed the plan at ``args.lookahead``."""
+    """The training of each direct model: the pipeline's (``pipeline.direct_config``, stage
+    ``train_direct``) with the overrides of the command line; ``direct_plan`` fed the plan at
+    ``args.lookahead`` with the ``args.plan_prior`` prior."""
     out = {}
-    for name, plan in (("direct", False), ("direct_plan", True)):
-        cfg = forecaster_config(params, plan=plan)
-        feature = dataclasses.replace(cfg.feature, plan_lookahead_s=args.lookahead if plan else (),
-                                      plan_prior=False, kinematic_prior=False)
+    for name, plan in DIRECT_MODELS.items():
+        spec = direct_config(params, plan=plan)
+        feature = dataclasses.replace(spec.config.feature,
+                                      plan_lookahead_s=args.lookahead if plan else ())
         over = {"feature": feature}
         for key in ("members", "epochs", "lr", "batch_size"):
             if getattr(args, key) is not None:
@@ -97,7 +101,9 @@ def direct_configs(params, args) -> dict:
             over["origins_stride_s"] = args.stride
         if args.tiny:
             over.update(members=2, hidden=(16,), epochs=1, max_val_sequences=200)
-        out[name] = dataclasses.replace(cfg, **over)
+        out[name] = dataclasses.replace(spec, config=dataclasses.replace(spec.config, **over),
+                                        prior=args.plan_prior if plan else "cv",
+                                        plan_from_s=args.plan_from)
     return out
 
 
@@ -264,11 +270,11 @@ def main(argv: list[str] | None = None) -> int:
     todo = [(k, n) for k in range(len(seeds)) for n in names]
     for k, name in tqdm(todo, desc="train direct", unit="model"):
         t1 = time.perf_counter()
-        prior = args.plan_prior if name == "direct_plan" else "cv"
+        spec = configs[name]
         models[k][name], _ = train_direct(train, val_frame,
-                                          dataclasses.replace(configs[name], seed=seeds[k]),
-                                          horizons_s=hs, prior=prior,
-                                          plan_from_s=args.plan_from)
+                                          dataclasses.replace(spec.config, seed=seeds[k]),
+                                          horizons_s=hs, prior=spec.prior,
+                                          plan_from_s=spec.plan_from_s)
         train_s[k][name] = time.perf_counter() - t1
     del train
     pipeline = {}
@@ -282,11 +288,11 @@ def main(argv: list[str] | None = None) -> int:
     origins = {s: fcs.origin_set(pd.read_parquet(paths[s], columns=list(fcs.FORECAST_COLUMNS)),
                                  settings.protocol, n_plan) for s in splits}
     spreads, imm_cfg, chosen = fcs.fit_on_validation(origins["val"], settings)
-    settings_text = {"members": configs[names[0]].members,
-                     "hidden": list(configs[names[0]].hidden),
-                     "epochs": configs[names[0]].epochs, "lr": configs[names[0]].lr,
-                     "origins_stride_s": configs[names[0]].origins_stride_s,
-                     "noise_injection": {n: configs[n].noise_injection for n in names},
+    first = configs[names[0]].config
+    settings_text = {"members": first.members, "hidden": list(first.hidden),
+                     "epochs": first.epochs, "lr": first.lr,
+                     "origins_stride_s": first.origins_stride_s,
+                     "noise_injection": {n: configs[n].config.noise_injection for n in names},
                      "lookahead_s": list(args.lookahead), "plan_prior": args.plan_prior,
                      "plan_from_s": args.plan_from}
     if args.split == "val":

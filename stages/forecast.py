@@ -4,9 +4,10 @@
         --out-dir reports
 
 Fits the kinematic baselines' spreads and tunes the IMM on the validation split, then scores
-every forecaster on the test and OOD splits (the plan model `forecaster_plan` also sees each
-origin's flight plan; both forecasters also as `<name>_recal`, their variance rescaled per
-horizon and axis on validation) (docs/design.md, "Evaluation protocol"). Writes
+every forecaster on the test and OOD splits (the multi-step `forecaster` and `forecaster_plan`,
+the direct `direct` and `direct_plan`; the plan models also see each origin's flight plan;
+every forecaster also as `<name>_recal`, its variance rescaled per horizon and axis on
+validation) (docs/design.md, "Evaluation protocol"). Writes
 reports/metrics/forecast.json, reports/tables/forecast.md and forecast_ood.md,
 reports/plots/forecast_error_vs_horizon{,_ood}.csv and
 reports/figures/extra_forecast_error_vs_horizon.png.
@@ -26,7 +27,7 @@ from uam_pinn import io
 from uam_pinn.data.validate import check_finite, open_segments
 from uam_pinn.evaluation import forecasts as fcs
 from uam_pinn.evaluation import suite
-from uam_pinn.models.forecaster import load_forecaster
+from uam_pinn.models.forecaster_loading import load_forecaster_folder
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.forecast_config import forecast_settings
 from uam_pinn.pipeline.params import load_params
@@ -36,6 +37,9 @@ from uam_pinn.reporting import forecast as fc_report
 #: The one-step models rolled out (the 5 ms constant-velocity model is replaced by the
 #: kinematic constant-velocity baseline fitted over the history).
 ROLLED = ("pinn", "physics_free", "standard_nn", "gmr", "persistence")
+#: The forecasters scored with their own forecast: the multi-step ones (150 learned 0.1 s steps
+#: to 15 s) and the direct ones (every horizon in one call); each ``*_plan`` one reads the plan.
+FORECASTERS = ("forecaster", "forecaster_plan", "direct", "direct_plan")
 
 
 def _read(path: Path):
@@ -58,8 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     # Everything that can be refused is checked before any output is written.
     loaded = suite.load_models(args.models_dir, args.data_dir / "scaler.json")
     models = {name: loaded[name] for name in ROLLED}
-    forecasters = {name: load_forecaster(args.models_dir / name)
-                   for name in ("forecaster", "forecaster_plan")}
+    forecasters = {name: load_forecaster_folder(args.models_dir / name) for name in FORECASTERS}
     n_plan = fcs.plan_samples_needed(forecasters, settings.protocol)
     frames = {split: _read(args.data_dir / f"{split}.parquet") for split in ("val", "test", "ood")}
     train_path = args.data_dir / "train.parquet"

@@ -43,6 +43,7 @@ SMOKE_OVERRIDES: dict[str, dict[str, Any]] = {
                    "batch_size": 64,
                    "unroll": 2, "origins_stride_s": 0.5, "max_val_sequences": 200,
                    "threads": 1},
+    "direct": {"members": 2, "hidden": [16, 16], "epochs": 1, "origins_stride_s": 0.5},
     "encounters": {"n_pairs": 4, "n_val_pairs": 4, "horizon_s": 3.0, "history_s": 1.0,
                    "lead_in_s": 2.0, "cpa_time_s": [1.0, 2.0], "chunk_pairs": 4},
     "conflict": {"n_samples": 200, "n_bins": 4, "min_bin_count": 1, "n_paths": 2},

@@ -103,7 +103,8 @@ NAME_LISTS = {"conflict.models"}
 LIST_LEAVES = [p for p, a in LEAVES if typing.get_origin(a) is list and p not in NAME_LISTS]
 # Lists whose length is free (a sweep of values): one or three floats are valid there.
 FREE_LENGTH_LISTS = {"preprocess.filter.k_sweep", "evaluate.rollout_horizons_s", "forecast.horizons_s",
-                     "evaluate.coverage_levels", "forecaster_plan.lookahead_s"}
+                     "evaluate.coverage_levels", "forecaster_plan.lookahead_s",
+                     "direct.plan_lookahead_s"}
 LITERAL_LEAVES = [p for p, a in LEAVES if typing.get_origin(a) is typing.Literal]
 
 

@@ -489,7 +489,7 @@ def test_direct_forecast_section_shows_medians_latency_and_targets(tmp_path: Pat
     same = {"direct_forecast": _direct_doc(),
             "register": {"test_data_md5": "7a13bac7bf939cd2aac447e505b4e8f3"}}
     flat = " ".join("\n".join(report._direct_forecast(same)).split())
-    assert "### The direct forecaster (a study, not in `dvc repro`), 3 training seeds" in flat
+    assert "### The direct forecaster at the study's settings, 3 training seeds" in flat
     assert "| direct | 0.1 [0.09, 0.11] | 7.2 [6.3, 8] |" in flat
     assert "| direct | in process | 300 | 1.23 | 1.4 |" in flat
     assert "| direct | served (mlflow models serve) | 300 | 19.9 | 33 |" in flat

@@ -55,7 +55,7 @@ from uam_pinn.models.forecaster import (
     step_inputs,
     subsample,
 )
-from uam_pinn.models.options import Activation
+from uam_pinn.models.options import Activation, DirectPrior
 from uam_pinn.models.store import (
     CONFIG,
     DIGEST_KEY,
@@ -70,8 +70,8 @@ from uam_pinn.physics.frames import Array
 MIN_STD = 1e-6
 FORMAT = "direct-forecaster-v1"
 WEIGHTS = "direct.safetensors"
-#: The position priors (``DirectConfig.prior``).
-PRIORS = ("cv", "plan", "blend")
+#: The position priors (``DirectConfig.prior``; one Enum, ``models.options.DirectPrior``).
+PRIORS = tuple(p.value for p in DirectPrior)
 
 
 @dataclass(frozen=True, kw_only=True)

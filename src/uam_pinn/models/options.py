@@ -44,3 +44,12 @@ class CovarianceType(str, Enum):
 
     full = "full"
     diag = "diag"
+
+
+class DirectPrior(str, Enum):
+    """What the direct forecaster's position is learned as the residual over (params
+    ``direct.plan_prior``; ``models.direct.DirectConfig.prior``)."""
+
+    cv = "cv"  # constant velocity of the latest buffered state
+    plan = "plan"  # the planned position at each horizon
+    blend = "blend"  # cv + w_h (plan - cv), w_h fitted per horizon (1 from plan_from_s on)

@@ -50,22 +50,24 @@ def _sum_over_horizons(path: str) -> Callable[[Mapping[str, Any]], Any]:
 
 def _forecast_picks(detailed: Mapping[str, Any]) -> Picks:
     picks: Picks = []
-    for name in ("forecaster", "forecaster_plan", "imm", "constant_velocity", "pinn"):
+    for name in ("forecaster", "forecaster_plan", "direct", "direct_plan", "imm",
+                 "constant_velocity", "pinn"):
         for h in ("5", "15"):
             picks.append((f"test.{name}.median_ft_{h}s",
                           f"splits.test.models.{name}.horizons.{h}.pos_err_median_ft"))
-    for name in ("forecaster", "forecaster_plan"):
+    for name in ("forecaster", "forecaster_plan", "direct", "direct_plan"):
         picks.append((f"test.{name}.min_axis_coverage_5s",
                       _min_of(f"splits.test.models.{name}.horizons.5.coverage")))
         picks.append((f"test.{name}.diverged",
                       _sum_over_horizons(f"splits.test.models.{name}.horizons")))
-    for name in ("forecaster_recal", "forecaster_plan_recal"):
+    for name in ("forecaster_recal", "forecaster_plan_recal", "direct_recal", "direct_plan_recal"):
         picks.append((f"test.{name}.min_axis_coverage_5s",
                       _min_of(f"splits.test.models.{name}.horizons.5.coverage")))
     picks.append(("test.plan_following.median_ft_5s",
                   "splits.test.models.plan_following.horizons.5.pos_err_median_ft"))
-    picks.append(("ood.forecaster.median_ft_5s",
-                  "splits.ood.models.forecaster.horizons.5.pos_err_median_ft"))
+    for name in ("forecaster", "direct"):
+        picks.append((f"ood.{name}.median_ft_5s",
+                      f"splits.ood.models.{name}.horizons.5.pos_err_median_ft"))
     picks.append(("wall_time_s", "wall_time_s"))
     return picks
 
@@ -133,6 +135,9 @@ _STATIC: dict[str, Picks] = {
     "report": [(k, k) for k in ("claims_holds", "claims_does_not_hold", "claims_not_measured")],
 }
 _STATIC["train_forecaster_plan"] = _STATIC["train_forecaster"]
+_STATIC["train_direct"] = [(f"{m}.{k}", f"{m}.{k}") for m in ("direct", "direct_plan")
+                           for k in ("best_val_nll", "val_mse", "best_epoch", "epochs_run",
+                                     "final_train_nll", "train_s")]
 
 _DYNAMIC: dict[str, Callable[[Mapping[str, Any]], Picks]] = {
     "forecast": _forecast_picks, "conflict": _conflict_picks, "evaluate": _evaluate_picks,

@@ -25,6 +25,7 @@ from uam_pinn.models.options import (
     Activation,
     CovarianceType,
     DataLoss,
+    DirectPrior,
     PhysicsDerivative,
     Target,
 )
@@ -430,6 +431,32 @@ class ForecasterPlanParams(_Section):
     noise_injection: bool = True
 
 
+class DirectParams(_Section):
+    """The direct forecasters (stage ``train_direct``: ``direct`` and ``direct_plan``): the
+    forecaster's own-frame history (``forecaster.history_s``, ``history_step_s``,
+    ``history_fit_s``) read once, every horizon of ``forecast.horizons_s`` predicted in one
+    network call. Optimiser, batch, schedule, patience and the noise sigmas are
+    ``forecaster.*``'s; what differs is here (docs/design.md, "The direct forecaster")."""
+
+    members: Annotated[int, Field(ge=1, le=200)] = 10
+    hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1, max_length=8)] = [256, 256]
+    epochs: Annotated[int, Field(ge=1, le=10_000)] = 20
+    origins_stride_s: Annotated[float, Field(gt=0.0, le=20.0)] = 0.1
+    #: Sensor-scale noise (``forecaster.noise``'s sigmas) on the training inputs of ``direct``.
+    noise_injection: bool = False
+    #: The plan model ``direct_plan``: the flight plan at these seconds after the origin ...
+    plan_lookahead_s: Annotated[list[Annotated[float, Field(ge=0.0, le=30.0)]],
+                                Field(min_length=1, max_length=32)] = [
+        0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 12.5, 15.0]
+    #: ... its position prior (``plan`` and ``blend`` need every forecast horizon among
+    #: ``plan_lookahead_s``, checked by the library config) ...
+    plan_prior: choices(DirectPrior) = "blend"
+    #: ... the horizon (s) from which the ``blend`` prior is the plan itself ...
+    plan_from_s: Annotated[float, Field(ge=0.0, le=60.0)] = 5.0
+    #: ... and noise injection on its training inputs.
+    plan_noise_injection: bool = True
+
+
 class SeparationParams(_Section):
     """One separation minimum: loss of separation = horizontal AND vertical below it."""
 
@@ -510,6 +537,7 @@ class Params(_Section):
     forecast: ForecastParams = ForecastParams()
     forecaster: ForecasterParams = ForecasterParams()
     forecaster_plan: ForecasterPlanParams = ForecasterPlanParams()
+    direct: DirectParams = DirectParams()
     encounters: EncountersParams = EncountersParams()
     conflict: ConflictParams = ConflictParams()
     tracking: TrackingParams = TrackingParams()
@@ -547,6 +575,14 @@ class Params(_Section):
                                  f"must be at least forecaster.history_s + "
                                  f"forecaster.history_fit_s ({needs:g} s), the history the "
                                  "forecasters read")
+        # direct_plan's plan and blend priors read the plan at every forecast horizon
+        if self.direct.plan_prior != "cv":
+            look = self.direct.plan_lookahead_s
+            gone = [h for h in self.forecast.horizons_s if not any(abs(v - h) < 1e-9 for v in look)]
+            if gone:
+                raise FieldError("direct.plan_lookahead_s", look,
+                                 f"must hold every forecast.horizons_s with plan_prior "
+                                 f"{self.direct.plan_prior!r}; missing {gone}")
         return self
 
 

@@ -32,9 +32,10 @@ from uam_pinn.reporting.forecast_tables import (
 )
 
 #: Models that see the flight plan (compared with plan following too).
-PLAN_MODELS = ("forecaster_plan",)
+PLAN_MODELS = ("forecaster_plan", "direct_plan")
 #: Learned models whose claims need >= 3 training seeds; the default pipeline trains one.
-TRAINED = ("pinn", "physics_free", "standard_nn", "gmr", "forecaster", "forecaster_plan")
+TRAINED = ("pinn", "physics_free", "standard_nn", "gmr", "forecaster", "forecaster_plan", "direct",
+           "direct_plan")
 
 
 def _f(x) -> float | None:

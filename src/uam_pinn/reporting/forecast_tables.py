@@ -17,6 +17,10 @@ LABELS = {"constant_velocity": "constant velocity", "constant_acceleration":
           "forecaster_recal": "forecaster, bands recalibrated on validation",
           "forecaster_plan": "forecaster + flight plan (ours)",
           "forecaster_plan_recal": "forecaster + flight plan, bands recalibrated",
+          "direct": "direct forecaster (ours: own frame, every horizon in one call)",
+          "direct_recal": "direct forecaster, bands recalibrated on validation",
+          "direct_plan": "direct forecaster + flight plan (ours)",
+          "direct_plan_recal": "direct forecaster + flight plan, bands recalibrated",
           "pinn": "PINN ensemble (paper)", "physics_free": "physics-free ensemble",
           "standard_nn": "standard NN", "gmr": "GMR", "persistence": "persistence"}
 #: Baselines that are not learned (drawn dashed).

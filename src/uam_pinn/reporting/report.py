@@ -403,7 +403,7 @@ def _direct_forecast(m: dict) -> list[str]:
                         ("served_ours_latency_ms", "served (uam-pinn serve)")):
         for name, st in (doc.get(kind) or {}).items():
             lat.append([name, where, st.get("n"), fmt(st.get("p50")), fmt(st.get("p99"))])
-    return [f"### The direct forecaster (a study, not in `dvc repro`), {doc.get('n_seeds')} "
+    return [f"### The direct forecaster at the study's settings, {doc.get('n_seeds')} "
             "training seeds", "",
             f"`python benchmarks/direct_forecast.py --split test --seeds {doc.get('n_seeds')}` "
             f"({prov.get('when')}, commit {prov.get('commit')}, test data md5 {test_md5}"
