@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+from tqdm import tqdm
 
 from uam_pinn import io
 from uam_pinn.data.schema import PLAN, STATES, TRUE_STATES
@@ -57,12 +58,16 @@ def main(argv: list[str] | None = None) -> int:
         run.log_dataset(args.data_dir / "val.parquet", "validation")
         metrics = {}
         for name, spec in configs.items():
-            model, info = train_direct(
-                train, val, spec.config, horizons_s=spec.horizons_s, prior=spec.prior,
-                plan_from_s=spec.plan_from_s,
-                on_epoch=lambda row, name=name: run.log_metrics(
-                    {f"{name}.{k}": v for k, v in row.items() if k != "epoch"},
-                    step=row["epoch"]))
+            with tqdm(total=spec.config.epochs, desc=f"train {name}", unit="epoch") as bar:
+                def on_epoch(row: dict, name: str = name, bar: tqdm = bar) -> None:
+                    run.log_metrics({f"{name}.{k}": v for k, v in row.items() if k != "epoch"},
+                                    step=row["epoch"])
+                    bar.set_postfix(val_nll=f"{row['val_nll']:.3g}")
+                    bar.update(1)
+
+                model, info = train_direct(train, val, spec.config, horizons_s=spec.horizons_s,
+                                           prior=spec.prior, plan_from_s=spec.plan_from_s,
+                                           on_epoch=on_epoch)
             model.info["params"] = params.direct.model_dump(mode="json")
             save_direct(args.models_dir / name, model)
             rows = info["history"]
