@@ -111,3 +111,21 @@ def test_every_stage_with_a_headline_declares_it_as_its_dvc_metrics() -> None:
         assert not any(o.startswith("reports/headline/") for o in outs), name
     expected = {s: [f"reports/headline/{s}.json"] for s in headline.STAGES}
     assert declared == expected
+
+
+def test_forecast_headline_fits_with_every_model_scored_at_every_horizon() -> None:
+    """Every row the forecast stage can write (forecast_tables.LABELS: the baselines, the
+    rolled-out one-step models, our forecasters and their recalibrated rows), finite at every
+    horizon: the headline still holds at most MAX_KEYS keys (the function refuses more), and
+    it keeps our four forecasters at 5 and 15 s."""
+    from uam_pinn.reporting.forecast_tables import LABELS
+
+    def horizons() -> dict:
+        return {h: {"pos_err_median_ft": 1.0, "coverage": [0.95, 0.95, 0.95], "n_diverged": 0}
+                for h in ("0.5", "1", "2", "5", "10", "15")}
+    models = {name: {"horizons": horizons()} for name in LABELS}
+    detail = {"wall_time_s": 1.0, "splits": {s: {"models": models} for s in ("test", "ood")}}
+    flat = headline.headline("forecast", detail)
+    assert len(flat) <= headline.MAX_KEYS
+    for name in ("forecaster", "forecaster_plan", "direct", "direct_plan"):
+        assert {f"test.{name}.median_ft_5s", f"test.{name}.median_ft_15s"} <= set(flat)

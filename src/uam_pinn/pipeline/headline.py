@@ -49,23 +49,24 @@ def _sum_over_horizons(path: str) -> Callable[[Mapping[str, Any]], Any]:
 
 
 def _forecast_picks(detailed: Mapping[str, Any]) -> Picks:
+    """20 at most with every model scored: our four forecasters at 5 and 15 s, the baselines
+    that matter at 5 s, the raw and recalibrated coverage and the diverged count of the two
+    forecasters without the plan, their OOD error at 5 s (the PINN's forecast is in
+    forecast.json; its rollouts head ``evaluate``'s headline)."""
     picks: Picks = []
-    for name in ("forecaster", "forecaster_plan", "direct", "direct_plan", "imm",
-                 "constant_velocity", "pinn"):
+    for name in ("forecaster", "forecaster_plan", "direct", "direct_plan"):
         for h in ("5", "15"):
             picks.append((f"test.{name}.median_ft_{h}s",
                           f"splits.test.models.{name}.horizons.{h}.pos_err_median_ft"))
-    for name in ("forecaster", "forecaster_plan", "direct", "direct_plan"):
-        picks.append((f"test.{name}.min_axis_coverage_5s",
-                      _min_of(f"splits.test.models.{name}.horizons.5.coverage")))
+    for name in ("imm", "constant_velocity", "plan_following"):
+        picks.append((f"test.{name}.median_ft_5s",
+                      f"splits.test.models.{name}.horizons.5.pos_err_median_ft"))
+    for name in ("forecaster", "direct"):
+        for shown in (name, name + "_recal"):
+            picks.append((f"test.{shown}.min_axis_coverage_5s",
+                          _min_of(f"splits.test.models.{shown}.horizons.5.coverage")))
         picks.append((f"test.{name}.diverged",
                       _sum_over_horizons(f"splits.test.models.{name}.horizons")))
-    for name in ("forecaster_recal", "forecaster_plan_recal", "direct_recal", "direct_plan_recal"):
-        picks.append((f"test.{name}.min_axis_coverage_5s",
-                      _min_of(f"splits.test.models.{name}.horizons.5.coverage")))
-    picks.append(("test.plan_following.median_ft_5s",
-                  "splits.test.models.plan_following.horizons.5.pos_err_median_ft"))
-    for name in ("forecaster", "direct"):
         picks.append((f"ood.{name}.median_ft_5s",
                       f"splits.ood.models.{name}.horizons.5.pos_err_median_ft"))
     picks.append(("wall_time_s", "wall_time_s"))
