@@ -28,6 +28,8 @@ TIMING_KEYS = frozenset({"wall_time_s", "fit_time_s", "predict_time_s", "predict
                          # forecast / conflict / encounters / train_forecaster wall clocks:
                          # "seconds" holds per-model or per-part timings beneath it
                          "seconds", "tune_seconds", "train_s", "sequences_per_s",
+                         # train_direct's training rate per model (direct.samples_per_s)
+                         "samples_per_s",
                          # the report's headline claim counts include the "competitive
                          # computation time" claim, decided on predict times (TIMING_ROW);
                          # REPORT.md's claims table still guards every other verdict
