@@ -5,12 +5,15 @@ cannot read the plan at every forecast horizon is refused by params validation, 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 from test_params import error_of, nested
 
 from uam_pinn.pipeline.direct_config import DIRECT_MODELS, direct_config
 from uam_pinn.pipeline.params import parse_params
+
+REPO = Path(__file__).resolve().parents[2]
 
 RAW = {
     "forecaster": {"history_s": 1.2, "history_step_s": 0.1, "step_s": 0.1, "history_fit_s": 0.1,
@@ -48,8 +51,15 @@ def test_direct_settings_come_from_direct_and_the_rest_from_forecaster(plan: boo
         assert spec.prior == "cv" and math.isinf(spec.plan_from_s) and c.noise_injection
 
 
-def test_the_stage_trains_one_model_without_and_one_with_the_plan() -> None:
-    assert DIRECT_MODELS == {"direct": False, "direct_plan": True}
+def test_the_stage_writes_one_folder_per_direct_model_and_only_one_reads_the_plan() -> None:
+    """dvc.yaml's train_direct outputs are exactly models/<name> of DIRECT_MODELS (plus its
+    reports), and exactly one of the models reads the flight plan."""
+    import yaml
+
+    stage = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["train_direct"]
+    outs = {o if isinstance(o, str) else next(iter(o)) for o in stage["outs"]}
+    assert {o for o in outs if o.startswith("models/")} == {f"models/{n}" for n in DIRECT_MODELS}
+    assert sorted(DIRECT_MODELS.values()) == [False, True]
 
 
 @pytest.mark.parametrize("prior", ["plan", "blend"])
