@@ -23,8 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reports-dir", required=True, type=Path)
     args = ap.parse_args(argv)
     with tracking.stage_run("report", {"reports_dir": str(args.reports_dir)}) as run:
-        path = report.write_report(args.reports_dir)
-        counts = report.verdict_counts(report.load_metrics(args.reports_dir))
+        path, counts = report.write_report_and_count(args.reports_dir)
         headline.write_headline(args.reports_dir, "report", counts, run)
         run.log_artifact(path)
         run.log_artifact(args.reports_dir / "tables" / "table2.md")

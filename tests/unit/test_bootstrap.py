@@ -7,6 +7,8 @@ import time
 import numpy as np
 
 from uam_pinn.evaluation.bootstrap import (
+    MeanThen,
+    _weighted_mean,
     _weighted_median,
     paired_interval,
     paired_ratio_interval,
@@ -33,6 +35,39 @@ def test_weighted_median_equals_median_of_the_expanded_sample():
     got = _weighted_median(x, codes, counts)
     want = [np.median(np.repeat(x, counts[r, codes])) for r in range(20)]
     np.testing.assert_array_equal(got, want)
+
+
+def test_weighted_mean_equals_mean_of_the_expanded_sample_infinities_included():
+    rng = np.random.default_rng(7)
+    x = rng.standard_normal(60)
+    codes = rng.integers(0, 8, 60)
+    codes[:8] = np.arange(8)  # every group has a member
+    x[codes == 2] = np.where(rng.random((codes == 2).sum()) < 0.5, np.inf, 1.0)
+    x[np.flatnonzero(codes == 5)[0]] = -np.inf
+    counts = rng.integers(0, 3, (40, 8))
+    counts[:, 0] += 1
+    counts[:3, 2], counts[:3, 5] = 1, 1   # both infinities drawn: NaN, as np.mean gives
+    counts[3:6, 2], counts[3:6, 5] = 0, 0  # neither drawn: finite
+    got = _weighted_mean(x, codes, counts)
+    with np.errstate(invalid="ignore"):
+        want = np.array([np.mean(np.repeat(x, counts[r, codes])) for r in range(40)])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
+    assert np.isnan(got[:3]).all() and np.isfinite(got[3:6]).all()
+
+
+def test_vectorised_mean_statistics_equal_the_loop_over_resamples():
+    """``np.mean`` and ``MeanThen`` take the weighted-mean path; a plain callable takes the
+    loop over resamples. Same seed, same draws: the same interval up to rounding."""
+    rng = np.random.default_rng(8)
+    a, b, g = _pair(rng, 25, 12, 0.3)
+    a, b = a ** 2, b ** 2
+    for fast, slow in ((np.mean, lambda x: float(np.mean(x))),
+                       (MeanThen(np.sqrt), lambda x: float(np.sqrt(np.mean(x))))):
+        for fn in (paired_interval, paired_ratio_interval):
+            iv, ref = fn(a, b, g, stat=fast, n_boot=300, seed=3), fn(a, b, g, stat=slow, n_boot=300, seed=3)
+            np.testing.assert_allclose([iv.estimate, iv.lo, iv.hi], [ref.estimate, ref.lo, ref.hi],
+                                       rtol=1e-12, atol=1e-15)
+            assert iv.lo < iv.estimate < iv.hi
 
 
 def test_coverage_about_95_percent():

@@ -8,8 +8,9 @@ forecasts) are kept and handled: the median of a sample with a few +inf is finit
 
 The percentile interval is returned. For ``stat=np.median`` the resamples are evaluated as
 weighted medians (each forecast weighted by how often its group was drawn), vectorised over
-all resamples: 1000 resamples of 10,000 forecasts take well under a second. Other statistics
-loop over resamples in Python.
+all resamples: 1000 resamples of 10,000 forecasts take well under a second. ``np.mean`` and
+``MeanThen(f)`` (a function of the mean, e.g. the root of a mean square) are weighted means,
+vectorised the same way. Other statistics loop over resamples in Python.
 """
 
 from __future__ import annotations
@@ -31,6 +32,17 @@ class Interval:
     def excludes(self, value: float = 0.0) -> bool:
         """Whether the interval lies entirely on one side of ``value``."""
         return bool(self.lo > value or self.hi < value)
+
+
+@dataclass(frozen=True)
+class MeanThen:
+    """The statistic ``f(mean(x))`` (``MeanThen(np.sqrt)``: the root of a mean square), which
+    the bootstrap evaluates as a weighted mean over all resamples at once."""
+
+    f: Callable[[np.ndarray], np.ndarray]
+
+    def __call__(self, x: np.ndarray) -> float:
+        return float(self.f(np.mean(x)))
 
 
 def _pairs(err_a: np.ndarray, err_b: np.ndarray, groups: np.ndarray
@@ -77,6 +89,24 @@ def _weighted_median(x: np.ndarray, codes: np.ndarray, counts: np.ndarray) -> np
         return np.where(lo == hi, lo, (lo + hi) / 2.0)
 
 
+def _weighted_mean(x: np.ndarray, codes: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Mean of the sample that repeats each x[i] counts[r, codes[i]] times, per resample r
+    (``np.mean`` of the expanded sample up to rounding; +inf or -inf in a drawn group gives
+    that infinity, both give NaN, as ``np.mean`` does)."""
+    n_groups = counts.shape[1]
+    finite = np.isfinite(x)
+    sums = np.bincount(codes, weights=np.where(finite, x, 0.0), minlength=n_groups)
+    sizes = np.bincount(codes, minlength=n_groups).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (counts @ sums) / (counts @ sizes)
+    pos = counts @ np.bincount(codes, weights=(x == np.inf), minlength=n_groups) > 0
+    neg = counts @ np.bincount(codes, weights=(x == -np.inf), minlength=n_groups) > 0
+    out[pos] = np.inf
+    out[neg] = -np.inf
+    out[pos & neg] = np.nan
+    return out
+
+
 #: Largest (forecasts x groups) rank table ``_weighted_median`` builds (int32 entries).
 MAX_TABLE = 20_000_000
 
@@ -99,10 +129,16 @@ def _resampled(a: np.ndarray, b: np.ndarray, codes: np.ndarray, stat: Callable,
     n_groups = int(codes.max()) + 1
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, n_groups, size=(n_boot, n_groups))
-    if stat is np.median:
+    if stat is np.median or stat is np.mean or isinstance(stat, MeanThen):
         counts = np.zeros((n_boot, n_groups), dtype=np.int64)
         np.add.at(counts, (np.arange(n_boot)[:, None], draws), 1)
-        return _weighted_median(a, codes, counts), _weighted_median(b, codes, counts)
+        if stat is np.median:
+            return _weighted_median(a, codes, counts), _weighted_median(b, codes, counts)
+        ma, mb = _weighted_mean(a, codes, counts), _weighted_mean(b, codes, counts)
+        if isinstance(stat, MeanThen):
+            with np.errstate(invalid="ignore"):
+                return np.asarray(stat.f(ma), dtype=np.float64), np.asarray(stat.f(mb), dtype=np.float64)
+        return ma, mb
     order = np.argsort(codes, kind="stable")
     starts = np.searchsorted(codes[order], np.arange(n_groups + 1))
     members = [order[starts[k]:starts[k + 1]] for k in range(n_groups)]

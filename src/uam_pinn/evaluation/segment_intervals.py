@@ -21,12 +21,13 @@ import numpy as np
 
 from uam_pinn.evaluation.bootstrap import (
     Interval,
+    MeanThen,
     paired_interval,
     paired_ratio_interval,
 )
 
 #: score -> (per-segment summary it is built from, statistic over the pairs).
-METRICS = {"mse_n": ("se_n", np.mean), "rmse_n": ("se_n", lambda x: float(np.sqrt(np.mean(x)))),
+METRICS = {"mse_n": ("se_n", np.mean), "rmse_n": ("se_n", MeanThen(np.sqrt)),
            "mae_n": ("ae_n", np.mean)}
 
 

@@ -616,7 +616,14 @@ def _rollout(split: dict) -> list[str]:
     return out
 
 
-def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
+def evaluate_claims(metrics: dict[str, dict]) -> list[tuple[str, str]]:
+    """``(measurement, verdict)`` of each of ``CLAIMS``, in order (the bootstrap intervals
+    behind them are the slow part of the report: compute them once)."""
+    return [c.evaluate(metrics) for c in CLAIMS]
+
+
+def render(metrics: dict[str, dict], figures: list[str] | None = None,
+           claim_results: list[tuple[str, str]] | None = None) -> str:
     """Render the report.
 
     Args:
@@ -624,6 +631,7 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
             ``register``,
             ``simulate``, ``preprocess``, optional ``table1``); any may be missing.
         figures: figure file names (in ``reports/figures``) to embed, in order.
+        claim_results: ``evaluate_claims(metrics)``, if already computed.
 
     Returns:
         The Markdown text.
@@ -655,8 +663,10 @@ def render(metrics: dict[str, dict], figures: list[str] | None = None) -> str:
         section(f"Table 3 ({name}): one-step prediction", _table3(split))
         section(f"Uncertainty ({name})", _uncertainty(split))
         section(f"Rollout ({name})", _rollout(split))
+    if claim_results is None:
+        claim_results = evaluate_claims(metrics)
     claims = [[c.text, meas, c.threshold, verdict]
-              for c in CLAIMS for meas, verdict in [c.evaluate(metrics)]]
+              for c, (meas, verdict) in zip(CLAIMS, claim_results, strict=True)]
     section("Claims", [_table(claims, ["claim", "our measurement", "threshold", "verdict"])])
     figs = [f"![{Path(f).stem}](figures/{Path(f).name})" for f in figures or []]
     section("Figures", ["\n\n".join(figs) or "No figures."])
@@ -687,9 +697,13 @@ def load_metrics(reports_dir: Path) -> dict[str, dict]:
     return metrics
 
 
-def verdict_counts(metrics: dict[str, dict]) -> dict[str, int]:
-    """How many of the paper's claims hold, do not hold, are inconclusive or not measured."""
-    labels = [c.evaluate(metrics)[1] for c in CLAIMS]
+def verdict_counts(metrics: dict[str, dict],
+                   claim_results: list[tuple[str, str]] | None = None) -> dict[str, int]:
+    """How many of the paper's claims hold, do not hold, are inconclusive or not measured
+    (``claim_results``: ``evaluate_claims(metrics)``, if already computed)."""
+    if claim_results is None:
+        claim_results = evaluate_claims(metrics)
+    labels = [verdict for _, verdict in claim_results]
     return {f"claims_{v.replace(' ', '_')}": labels.count(v)
             for v in (HOLDS, FAILS, INCONCLUSIVE, UNMEASURED)}
 
@@ -704,15 +718,21 @@ def write_report(reports_dir: Path) -> Path:
     Returns:
         The path written (``tables/table2.md`` is written beside it).
     """
+    return write_report_and_count(reports_dir)[0]
+
+
+def write_report_and_count(reports_dir: Path) -> tuple[Path, dict[str, int]]:
+    """``write_report``, and the ``verdict_counts`` of the same claims (evaluated once)."""
     reports_dir = Path(reports_dir)
     metrics = load_metrics(reports_dir)
+    results = evaluate_claims(metrics)
     figures = sorted(p.name for p in (reports_dir / "figures").glob("*.png"))
     io.write_text(reports_dir / "tables" / "table2.md",
                   "# Table 2: optimal configuration, ours beside the paper's\n\n"
                   + "\n".join(_table2(metrics)) + "\n")
     dest = reports_dir / "REPORT.md"
-    io.write_text(dest, render(metrics, figures))
-    return dest
+    io.write_text(dest, render(metrics, figures, results))
+    return dest, verdict_counts(metrics, results)
 
 
 def main(argv: list[str] | None = None) -> int:
