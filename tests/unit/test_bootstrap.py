@@ -64,7 +64,8 @@ def test_vectorised_mean_statistics_equal_the_loop_over_resamples():
     for fast, slow in ((np.mean, lambda x: float(np.mean(x))),
                        (MeanThen(np.sqrt), lambda x: float(np.sqrt(np.mean(x))))):
         for fn in (paired_interval, paired_ratio_interval):
-            iv, ref = fn(a, b, g, stat=fast, n_boot=300, seed=3), fn(a, b, g, stat=slow, n_boot=300, seed=3)
+            iv = fn(a, b, g, stat=fast, n_boot=300, seed=3)
+            ref = fn(a, b, g, stat=slow, n_boot=300, seed=3)
             np.testing.assert_allclose([iv.estimate, iv.lo, iv.hi], [ref.estimate, ref.lo, ref.hi],
                                        rtol=1e-12, atol=1e-15)
             assert iv.lo < iv.estimate < iv.hi

@@ -137,7 +137,8 @@ def _resampled(a: np.ndarray, b: np.ndarray, codes: np.ndarray, stat: Callable,
         ma, mb = _weighted_mean(a, codes, counts), _weighted_mean(b, codes, counts)
         if isinstance(stat, MeanThen):
             with np.errstate(invalid="ignore"):
-                return np.asarray(stat.f(ma), dtype=np.float64), np.asarray(stat.f(mb), dtype=np.float64)
+                return (np.asarray(stat.f(ma), dtype=np.float64),
+                        np.asarray(stat.f(mb), dtype=np.float64))
         return ma, mb
     order = np.argsort(codes, kind="stable")
     starts = np.searchsorted(codes[order], np.arange(n_groups + 1))
