@@ -16,7 +16,6 @@ reports/tables/conflict.{md,csv} and reports/figures/extra_conflict_reliability.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -29,7 +28,7 @@ from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.reporting import conflict as report
 from uam_pinn.sim.encounters import EncounterSet
 
@@ -129,4 +128,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

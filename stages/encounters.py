@@ -10,7 +10,6 @@ separate validation set, another seed stream, on which the conflict stage fits i
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -18,7 +17,7 @@ from pathlib import Path
 from uam_pinn import io
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.sim.encounters import EncounterConfig, simulate_encounters
 
 STREAMS = {"": 0, "val_": 1}
@@ -76,4 +75,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

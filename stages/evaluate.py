@@ -11,13 +11,12 @@ reports/figures/. The `report` stage then writes reports/REPORT.md from the metr
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from uam_pinn.evaluation import suite as evaluation
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.reporting import evaluation as eval_outputs
 
 
@@ -51,4 +50,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from uam_pinn.models.forecaster_loading import load_forecaster_folder
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.forecast_config import forecast_settings
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.reporting import forecast as fc_report
 
 #: The one-step models rolled out (the 5 ms constant-velocity model is replaced by the
@@ -102,4 +101,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

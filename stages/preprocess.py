@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from uam_pinn.data.schema import SEGMENT_COLUMNS
 from uam_pinn.data.validate import open_segments
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,4 +98,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from uam_pinn import io
@@ -29,7 +28,7 @@ from uam_pinn.models.forecaster import load_forecaster
 from uam_pinn.models.loading import load_predictor
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.serving import forecasts
 from uam_pinn.serving import registry as serving
 
@@ -122,4 +121,4 @@ def _register_forecaster(run, forecaster: dict, uri: str | None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

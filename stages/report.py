@@ -10,11 +10,10 @@ lists reports/figures/*.png; the same as `python -m uam_pinn.reporting.report --
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from uam_pinn.pipeline import headline, tracking
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.reporting import report
 
 
@@ -32,4 +31,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

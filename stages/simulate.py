@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from uam_pinn.data.schema import OOD_TURBULENCE_LEVEL, TURBULENCE_LEVELS
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline import sim_config as configs
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.reporting import plots
 from uam_pinn.sim import summary
 from uam_pinn.sim.dataset import OOD_STREAM, TRAIN_STREAM, run_specs, write_datasets
@@ -131,4 +130,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

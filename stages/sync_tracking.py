@@ -19,7 +19,7 @@ from pathlib import Path
 
 from uam_pinn.pipeline import tracking
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.pipeline.tracking import restore
 
 STAGE = "sync_tracking"
@@ -46,4 +46,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

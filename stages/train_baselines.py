@@ -17,7 +17,6 @@ them all with ``uam_pinn.models.predictor.load_predictor``. One MLflow run per m
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -27,7 +26,7 @@ from uam_pinn.models import naive
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline import train_config as configs
 from uam_pinn.pipeline.params import Params, load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.training import ensemble as fit
 from uam_pinn.training.gmr import GmrConfig, train_gmr
 
@@ -117,4 +116,4 @@ def _write_metrics(reports: Path, stage: str, metrics: dict, run) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

@@ -15,7 +15,6 @@ data read and the interpreter start-up.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -27,7 +26,7 @@ from uam_pinn.models.direct import save_direct
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.direct_config import DIRECT_MODELS, direct_config
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.training.direct import train_direct
 
 COLUMNS = ["segment_id", "t", *STATES, *TRUE_STATES, *PLAN]
@@ -90,4 +89,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

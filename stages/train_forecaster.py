@@ -14,7 +14,6 @@ Reads `train.parquet` (fitting) and `val.parquet` (early stopping); writes the m
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -25,7 +24,7 @@ from uam_pinn.models.forecaster import save_forecaster
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline.forecaster_config import forecaster_config
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.training.forecaster import train_forecaster
 
 COLUMNS = ["segment_id", "t", *STATES, *TRUE_STATES]
@@ -85,4 +84,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

@@ -11,7 +11,6 @@ hashes the params and the training data, so a killed run resumes and a changed o
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -21,7 +20,7 @@ from uam_pinn.models import store
 from uam_pinn.pipeline import headline, tracking
 from uam_pinn.pipeline import train_config as configs
 from uam_pinn.pipeline.params import load_params
-from uam_pinn.pipeline.stage import run_cli
+from uam_pinn.pipeline.stage import exit_process, run_cli
 from uam_pinn.reporting import figures
 from uam_pinn.training import ensemble as fit
 
@@ -66,4 +65,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(run_cli(main))
+    exit_process(run_cli(main))

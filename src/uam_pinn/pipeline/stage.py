@@ -3,8 +3,11 @@ dvc.lock as DVC left it before the stage (``pipeline.lockfile``)."""
 
 from __future__ import annotations
 
+import atexit
+import os
 import sys
-from typing import Callable
+import threading
+from typing import Callable, NoReturn
 
 from uam_pinn.errors import UserError
 from uam_pinn.io import OutputError
@@ -43,3 +46,30 @@ def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = No
         _close_progress_bars()
         print(f"error: {_one_line(err)}", file=sys.stderr)
         return 2
+
+
+def exit_process(code: int) -> NoReturn:
+    """End a stage process with exit status ``code``, skipping the interpreter's teardown.
+
+    When a stage's ``main`` returns, its outputs are written and closed (``uam_pinn.io`` writes
+    atomically; the MLflow calls are synchronous). What a normal exit still does then is tear
+    down the modules of torch, MLflow, pandas and scikit-learn one object at a time: 1-3 s of
+    CPU per stage process on the 2-core VM, for every stage of every ``dvc repro``. This runs
+    the parts of an exit that matter, in the interpreter's order (the other threads are joined,
+    with the executors' shutdown hooks; the ``atexit`` handlers run: logging's flush, MLflow's,
+    multiprocessing's, ``weakref.finalize``), flushes stdout and stderr, then ``os._exit``.
+    Under a profiler or a tracer (``python -m cProfile``, a debugger), which report at the
+    teardown, it is a plain ``sys.exit``.
+    """
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(code)
+    shutdown = getattr(threading, "_shutdown", None)  # what Py_Finalize calls first
+    if shutdown is not None:
+        shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to say
+            pass
+    os._exit(code)
