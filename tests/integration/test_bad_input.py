@@ -209,6 +209,10 @@ class Case:
                                 "--checkpoint-dir", self.root / "ck"],
             "evaluate": ["--data-dir", self.data, "--models-dir", self.models,
                          "--out-dir", self.reports],
+            "train_forecaster": ["--data-dir", self.data, "--out-dir", self.root / "out_fc",
+                                 "--reports-dir", self.reports],
+            "train_direct": ["--data-dir", self.data, "--models-dir", self.root / "out_direct",
+                             "--reports-dir", self.reports],
         }[name] + ([] if shard is None else ["--shard", shard])
         return [sys.executable, str(STAGES / f"{name}.py"), "--params", str(self.params),
                 *map(str, args)]
@@ -400,6 +404,44 @@ def test_dt_other_than_the_models(outcomes) -> None:
                   "trained with base.dt_s = 0.005")
 
 
+@row
+def _plan_lookahead_missing_a_forecast_horizon(case: Case) -> list[str]:
+    # the plan model's blend prior reads the plan at every forecast horizon (0.5 ... 15 s)
+    case.write_params({"direct": {"plan_lookahead_s": [0.0, 0.5, 1.0]}})
+    return case.stage("train_direct")
+
+
+def test_plan_lookahead_missing_a_forecast_horizon(outcomes) -> None:
+    o = outcomes["plan_lookahead_missing_a_forecast_horizon"]
+    _assert_names(o.error_line(), str(o.case.params), "direct.plan_lookahead_s = [0.0, 0.5, 1.0]",
+                  "must hold every forecast.horizons_s with plan_prior 'blend'",
+                  "missing [2.0, 5.0, 10.0, 15.0]")
+
+
+@row
+def _unknown_direct_plan_prior(case: Case) -> list[str]:
+    case.write_params({"direct": {"plan_prior": "kalman"}})
+    return case.stage("train_direct")
+
+
+def test_unknown_direct_plan_prior(outcomes) -> None:
+    o = outcomes["unknown_direct_plan_prior"]
+    _assert_names(o.error_line(), "direct.plan_prior", "kalman", "'cv'", "'plan'", "'blend'")
+
+
+@row
+def _forecast_history_shorter_than_the_forecasters(case: Case) -> list[str]:
+    # the forecasters read forecaster.history_s + history_fit_s of history at every origin
+    case.write_params({"forecaster": {"history_s": 3.0}})
+    return case.stage("train_forecaster")
+
+
+def test_forecast_history_shorter_than_the_forecasters(outcomes) -> None:
+    o = outcomes["forecast_history_shorter_than_the_forecasters"]
+    _assert_names(o.error_line(), str(o.case.params), "forecast.history_s",
+                  "must be at least forecaster.history_s + forecaster.history_fit_s")
+
+
 # ============================================================================ data
 @row
 def _missing_train_split(case: Case) -> list[str]:
@@ -410,6 +452,18 @@ def _missing_train_split(case: Case) -> list[str]:
 def test_missing_train_split(outcomes) -> None:
     o = outcomes["missing_train_split"]
     _assert_names(o.error_line(), str(o.case.data / "train.parquet"), "file not found")
+
+
+@row
+def _missing_train_split_for_direct(case: Case) -> list[str]:
+    (case.data / "train.parquet").unlink()
+    return case.stage("train_direct")
+
+
+def test_missing_train_split_for_direct(outcomes) -> None:
+    o = outcomes["missing_train_split_for_direct"]
+    _assert_names(o.error_line(), str(o.case.data / "train.parquet"), "not found",
+                  "run the preprocess stage first")
 
 
 @row
