@@ -53,8 +53,9 @@ def exit_process(code: int) -> NoReturn:
 
     When a stage's ``main`` returns, its outputs are written and closed (``uam_pinn.io`` writes
     atomically; the MLflow calls are synchronous). What a normal exit still does then is tear
-    down the modules of torch, MLflow, pandas and scikit-learn one object at a time: 1-3 s of
-    CPU per stage process on the 2-core VM, for every stage of every ``dvc repro``. This runs
+    down the modules of torch, MLflow, pandas and scikit-learn one object at a time: about
+    0.5 s per stage process on a quiet 2-core VM (a smoke ``dvc repro`` of 17 stages took 166 s
+    with it, 158 s without), several seconds on a busy one. This runs
     the parts of an exit that matter, in the interpreter's order (the other threads are joined,
     with the executors' shutdown hooks; the ``atexit`` handlers run: logging's flush, MLflow's,
     multiprocessing's, ``weakref.finalize``), flushes stdout and stderr, then ``os._exit``.
